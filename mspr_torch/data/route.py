@@ -27,7 +27,9 @@ class Route:
 
     Attributes:
         name: traverse name (e.g. ``"day_left"``).
-        frames: N image paths (decoded lazily) or an (N, H, W, 3) uint8 RGB array.
+        frames: N image paths (decoded lazily), or N tuples of paths (camera tiles decoded
+            and concatenated left to right into one panorama, e.g. Eynsham's Ladybug tiles),
+            or an (N, H, W, 3) uint8 RGB array.
         positions_m: (N, 2) float64 positions in metres, or None.
         timestamps_s: (N,) float64 seconds, or None.
         odometry_m: (N,) float64 distance travelled along the route, or None.
@@ -50,7 +52,7 @@ class Route:
                     f"got {self.frames.shape} {self.frames.dtype}"
                 )
         else:
-            object.__setattr__(self, "frames", tuple(Path(p) for p in self.frames))
+            object.__setattr__(self, "frames", tuple(_as_frame(p) for p in self.frames))
         if self.positions_m is not None:
             pos = np.asarray(self.positions_m, dtype=np.float64)
             if pos.shape != (n, 2):
@@ -80,9 +82,18 @@ class Route:
 
     def image(self, i: int) -> np.ndarray:
         """Frame i as an (H, W, 3) uint8 RGB array."""
-        if self.is_files:
-            return load_image(self.frames[i])
-        return self.frames[i]
+        if not self.is_files:
+            return self.frames[i]
+        frame = self.frames[i]
+        if isinstance(frame, tuple):
+            tiles = [load_image(p) for p in frame]
+            if len({t.shape[0] for t in tiles}) != 1:
+                raise ValueError(
+                    f"route {self.name!r} frame {i}: tiles {[str(p) for p in frame]} have "
+                    f"different heights {[t.shape[0] for t in tiles]}; expected equal heights"
+                )
+            return np.concatenate(tiles, axis=1)
+        return load_image(frame)
 
     def iter_images(self) -> Iterator[np.ndarray]:
         """All frames in order, each (H, W, 3) uint8 RGB."""
@@ -104,9 +115,10 @@ class Route:
 
         h = hashlib.sha256()
         if self.is_files:
-            for p in self.frames:
-                st = p.stat()
-                h.update(f"{p.resolve()}|{st.st_size}|{st.st_mtime_ns}\n".encode())
+            for frame in self.frames:
+                for p in frame if isinstance(frame, tuple) else (frame,):
+                    st = p.stat()
+                    h.update(f"{p.resolve()}|{st.st_size}|{st.st_mtime_ns}\n".encode())
         else:
             h.update(str(self.frames.shape).encode())
             h.update(np.ascontiguousarray(self.frames).tobytes())
@@ -155,6 +167,12 @@ class RoutePair:
             "n_query": len(self.query),
             "tolerance": dict(self.tolerance),
         }
+
+
+def _as_frame(frame) -> Path | tuple[Path, ...]:
+    if isinstance(frame, (tuple, list)):
+        return tuple(Path(p) for p in frame)
+    return Path(frame)
 
 
 def _check_finite(arr: np.ndarray, what: str) -> None:
