@@ -1,0 +1,34 @@
+# python train.py [group=option ...] [key=value ...]
+defaults:
+  - dataset: synthetic
+  - features: pixels
+  - scales: default
+  - heads: lmnn
+  - trainer: default
+  - matching: sequence
+  - verification: coarse_to_fine
+  - baselines: seqslam
+  - eval: default
+  - _self_
+
+paths:
+  # Real datasets: $MSPR_DATA_DIR, else ../shared/data beside the project.
+  data_dir: ${mspr_data_root:}
+  output_dir: ${hydra:runtime.output_dir}
+  # Feature cache shared across runs (keyed by route files + backbone config).
+  cache_dir: ${oc.env:MSPR_CACHE_DIR,${mspr_project_root:}/.cache/features}
+
+seed: 0
+device: auto          # auto | cpu | cuda | cuda:1 ...
+init_from: null       # checkpoint to start the heads from (fine-tuning)
+refit_pca: false      # with init_from: refit PCA on the new reference (heads need the same P)
+task_name: train
+
+hydra:
+  run:
+    dir: outputs/${task_name}/${now:%Y-%m-%d_%H-%M-%S}
+  sweep:
+    dir: multirun/${task_name}/${now:%Y-%m-%d_%H-%M-%S}
+    subdir: ${hydra.job.num}
+  job:
+    chdir: false

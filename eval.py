@@ -1,0 +1,18 @@
+"""Evaluate a saved run on a route pair, without training.
+
+    python eval.py checkpoint=outputs/train/<run>/heads.ckpt dataset=gardens_point
+"""
+
+import hydra
+from omegaconf import DictConfig
+
+import mspr_torch.run as run
+
+
+@hydra.main(version_base="1.3", config_path="conf", config_name="eval")
+def main(cfg: DictConfig) -> float:
+    return run.evaluate(cfg)
+
+
+if __name__ == "__main__":
+    main()
