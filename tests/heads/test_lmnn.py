@@ -1,0 +1,139 @@
+"""LMNN loss against a plain triple loop; target selection; gradients; batching over heads."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from mspr_torch.heads import HeadBank, LMNNLoss, select_target_neighbours
+from mspr_torch.scales import Scale
+
+
+def loop_targets(x, labels, k):
+    n = x.shape[0]
+    out = torch.full((n, k), -1, dtype=torch.long)
+    for i in range(n):
+        cands = [(float(((x[i] - x[j]) ** 2).sum()), j) for j in range(n)
+                 if j != i and labels[j] == labels[i]]
+        cands.sort()
+        for t, (_, j) in enumerate(cands[:k]):
+            out[i, t] = j
+    return out
+
+
+def loop_loss(emb, labels, targets, margin, mu, anchors=None):
+    """(1 - mu) sum_ij d_ij + mu sum_ijl [margin + d_ij - d_il]_+, divided by #anchors."""
+    n = emb.shape[0]
+    anchors = range(n) if anchors is None else anchors.tolist()
+    pull = emb.new_zeros(())
+    push = emb.new_zeros(())
+    for i in anchors:
+        for j in targets[i].tolist():
+            if j < 0:
+                continue
+            d_ij = ((emb[i] - emb[j]) ** 2).sum()
+            pull = pull + d_ij
+            for l in range(n):
+                if labels[l] != labels[i]:
+                    d_il = ((emb[i] - emb[l]) ** 2).sum()
+                    push = push + torch.clamp(margin + d_ij - d_il, min=0)
+    return ((1 - mu) * pull + mu * push) / len(anchors)
+
+
+def test_select_targets_matches_loop():
+    g = torch.Generator().manual_seed(0)
+    x = torch.randn(15, 4, generator=g, dtype=torch.float64)
+    labels = torch.tensor([0] * 5 + [1] * 2 + [2] * 1 + [3] * 7)
+    got = select_target_neighbours(x, labels, 3)
+    assert torch.equal(got, loop_targets(x, labels, 3))
+    assert (got[5:7, 1:] == -1).all() and (got[7] == -1).all()  # small fields are padded
+    # (H, N) labels: per head equals the single-head result
+    labels2 = torch.stack([labels, torch.arange(15) // 4])
+    both = select_target_neighbours(x, labels2, 3, max_chunk_elements=7)  # forces chunking
+    assert torch.equal(both[0], got)
+    assert torch.equal(both[1], loop_targets(x, labels2[1], 3))
+
+
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+def test_loss_and_gradient_equal_loop(dtype):
+    g = torch.Generator().manual_seed(1)
+    x = torch.randn(12, 5, generator=g, dtype=torch.float64)
+    labels = torch.tensor([0, 0, 0, 0, 1, 1, 1, 2, 2, 2, 2, 3])
+    targets = select_target_neighbours(x, labels, 3)
+    L0 = torch.eye(5, dtype=torch.float64) + 0.3 * torch.randn(5, 5, generator=g, dtype=torch.float64)
+    L_ref = L0.clone().requires_grad_(True)
+    ref = loop_loss(x @ L_ref.T, labels, targets, margin=2.0, mu=0.3)
+    ref.backward()
+
+    L = L0.clone().to(dtype).requires_grad_(True)
+    loss_fn = LMNNLoss(k_targets=3, margin=2.0, push_weight=0.3, max_chunk_elements=20)
+    got = loss_fn(x.to(dtype) @ L.T, labels, targets)
+    got.backward()
+    tol = 1e-10 if dtype == torch.float64 else 1e-4
+    assert ref.item() > 0 and loss_fn.push_weight > 0
+    assert got.item() == pytest.approx(ref.item(), rel=tol)
+    assert L.grad is not None and L.grad.abs().sum() > 0
+    torch.testing.assert_close(L.grad.double(), L_ref.grad, rtol=tol, atol=tol)
+
+
+def test_zero_impostors_gives_pull_only():
+    # Two far-apart tight clusters: no impostor within margin, loss = (1 - mu) * pull.
+    x = torch.tensor([[0.0, 0.0], [0.1, 0.0], [0.0, 0.2], [10.0, 10.0], [10.1, 10.0], [10.0, 10.3]],
+                     dtype=torch.float64)
+    labels = torch.tensor([0, 0, 0, 1, 1, 1])
+    loss_fn = LMNNLoss(k_targets=2, margin=1.0, push_weight=0.5)
+    targets = select_target_neighbours(x, labels, 2)
+    emb = x.clone().requires_grad_(True)
+    got = loss_fn(emb, labels, targets)
+    pull = sum(((x[i] - x[j]) ** 2).sum() for i in range(6) for j in targets[i].tolist())
+    assert got.item() == pytest.approx(0.5 * pull.item() / 6, rel=1e-12)
+    assert got.item() == pytest.approx(loop_loss(x, labels, targets, 1.0, 0.5).item(), rel=1e-12)
+    got.backward()
+    assert emb.grad.abs().sum() > 0
+    # targets=None selects them from the embeddings themselves (same here)
+    assert loss_fn(x, labels).item() == pytest.approx(got.item(), rel=1e-12)
+
+
+def test_anchor_subset_equals_loop():
+    g = torch.Generator().manual_seed(2)
+    x = torch.randn(10, 3, generator=g, dtype=torch.float64)
+    labels = torch.arange(10) // 3
+    targets = select_target_neighbours(x, labels, 2)
+    anchors = torch.tensor([1, 4, 9, 7])
+    emb = x.clone().requires_grad_(True)
+    emb_ref = x.clone().requires_grad_(True)
+    got = LMNNLoss(2, margin=1.5, max_chunk_elements=10)(emb, labels, targets, anchors=anchors)
+    ref = loop_loss(emb_ref, labels, targets, 1.5, 0.5, anchors=anchors)
+    got.backward()
+    ref.backward()
+    assert got.item() == pytest.approx(ref.item(), rel=1e-10)
+    torch.testing.assert_close(emb.grad, emb_ref.grad)
+
+
+def test_batched_over_heads_equals_per_head():
+    g = torch.Generator().manual_seed(3)
+    x = torch.randn(30, 6, generator=g, dtype=torch.float64)
+    bank = HeadBank([Scale(4, 2), Scale(10, 1)], in_dim=6, out_dim=4).double()
+    with torch.no_grad():
+        bank.L.add_(0.2 * torch.randn(bank.L.shape, generator=g, dtype=torch.float64))
+    labels = torch.stack([torch.arange(30) // 4, (torch.arange(30) + 2) // 4, torch.arange(30) // 10])
+    targets = select_target_neighbours(x, labels, 3)
+    loss_fn = LMNNLoss(3, margin=1.0, max_chunk_elements=50)
+    per_head = loss_fn.per_head(bank.embed(x), labels, targets)
+    assert per_head.shape == (3,)
+    per_head.sum().backward()
+    for h, key in enumerate(bank.keys):
+        head = bank.head(key)
+        single = loss_fn(head(x), labels[h], targets[h])
+        assert single.item() == pytest.approx(per_head[h].item(), rel=1e-10)
+        single.backward()
+        torch.testing.assert_close(bank.L.grad[h], head.L.grad)
+    assert loss_fn(bank.embed(x), labels, targets).item() == pytest.approx(per_head.mean().item())
+
+
+def test_bad_shapes():
+    loss_fn = LMNNLoss()
+    with pytest.raises(ValueError, match="labels"):
+        loss_fn(torch.randn(2, 5, 3), torch.zeros(3, 5, dtype=torch.long))
+    with pytest.raises(ValueError, match="push_weight"):
+        LMNNLoss(push_weight=1.5)
