@@ -1,0 +1,37 @@
+"""Distances, sequence costs and single-scale sequence recognition (Chen et al. 2016, §3.5)."""
+
+from mspr_torch.matching.distances import (
+    CenteredPair,
+    center_per_traverse,
+    local_contrast,
+    pairwise_sq_dist,
+    zscore_rows,
+)
+from mspr_torch.matching.resample import ResampledTraverse, match_to_frames, resample_by_distance
+from mspr_torch.matching.sequence import sequence_cost, sequence_cost_speeds, speed_offsets
+from mspr_torch.matching.single_scale import (
+    ScaleEmbeddings,
+    ScaleMatch,
+    SequenceMatcher,
+    anchor_offset,
+    served_frames,
+)
+
+__all__ = [
+    "CenteredPair",
+    "ResampledTraverse",
+    "ScaleEmbeddings",
+    "ScaleMatch",
+    "SequenceMatcher",
+    "anchor_offset",
+    "center_per_traverse",
+    "local_contrast",
+    "match_to_frames",
+    "pairwise_sq_dist",
+    "resample_by_distance",
+    "sequence_cost",
+    "sequence_cost_speeds",
+    "served_frames",
+    "speed_offsets",
+    "zscore_rows",
+]

@@ -1,0 +1,381 @@
+"""Single-scale sequence recognition (Chen et al. 2016, Algorithm 1, Eq. 7-8).
+
+For one scale of S frames with M offset heads: every query window of S frames is
+compared with every reference window of S frames along the diagonal (Eq. 7) under
+each head; the scale's hypothesis for that window is the reference start with the
+lowest cost over all starts and heads (Eq. 8).
+
+Query windows. Windows start at ``0, stride, 2 stride, ...`` (``stride`` = 1 gives
+one hypothesis per query frame; ``stride`` = S gives the papers' consecutive
+clusters). Each window has an anchor frame: its last frame (``anchor="end"``, an
+online robot that has just seen it) or its middle frame ``S // 2`` (``"center"``).
+Window k serves the ``stride`` query frames ending at its anchor (``"end"``) or
+around it (``"center"``, ``stride // 2`` before), i.e. with stride 1 exactly its
+anchor frame, with stride S all its frames. A served frame gets the reference frame
+aligned with it inside the matched reference window. Frames no window serves (the
+first S - 1 frames with ``"end"``, the ends with ``"center"``, a tail shorter than
+a stride) get no answer: index -1, cost +inf (they count as missed).
+
+Everything is computed in chunks of query windows: the distance rows a chunk needs
+(chunk + S - 1 rows, all heads), their sequence costs and argmins, then discarded,
+so a 10,000 x 10,000 route with two dozen heads never holds all heads' full
+matrices at once.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Sequence
+
+import torch
+from torch import nn
+
+from mspr_torch.match import Match
+from mspr_torch.matching.distances import local_contrast, pairwise_sq_dist, zscore_rows
+from mspr_torch.matching.sequence import (
+    DEFAULT_CHUNK_ROWS,
+    sequence_cost,
+    sequence_cost_speeds,
+    speed_offsets,
+)
+
+ANCHORS = ("end", "center")
+
+
+@dataclass(frozen=True)
+class ScaleEmbeddings:
+    """One scale's query and reference embeddings under its M offset heads.
+
+    Attributes:
+        size: S, window length in frames.
+        query: (M, Q, E) query embeddings (a (Q, E) tensor is taken as M = 1).
+        ref: (M, R, E) reference embeddings.
+    """
+
+    size: int
+    query: torch.Tensor
+    ref: torch.Tensor
+
+    def __post_init__(self) -> None:
+        q, r = self.query, self.ref
+        if isinstance(q, torch.Tensor) and q.ndim == 2:
+            object.__setattr__(self, "query", q := q.unsqueeze(0))
+        if isinstance(r, torch.Tensor) and r.ndim == 2:
+            object.__setattr__(self, "ref", r := r.unsqueeze(0))
+        if not (isinstance(q, torch.Tensor) and isinstance(r, torch.Tensor)) or q.ndim != 3 or r.ndim != 3:
+            raise ValueError("ScaleEmbeddings: query and ref must be (M, Q, E) and (M, R, E) tensors")
+        if q.shape[0] != r.shape[0] or q.shape[2] != r.shape[2]:
+            raise ValueError(
+                f"ScaleEmbeddings(size={self.size}): query (M, Q, E) = {tuple(q.shape)} and ref "
+                f"(M, R, E) = {tuple(r.shape)} must share M and E"
+            )
+        if not isinstance(self.size, int) or not 1 <= self.size <= min(q.shape[1], r.shape[1]):
+            raise ValueError(
+                f"ScaleEmbeddings: size must be an int in 1..min(Q, R) = "
+                f"{min(q.shape[1], r.shape[1])}, got {self.size!r}"
+            )
+
+    @property
+    def n_query(self) -> int:
+        return self.query.shape[1]
+
+    @property
+    def n_ref(self) -> int:
+        return self.ref.shape[1]
+
+    @property
+    def n_heads(self) -> int:
+        return self.query.shape[0]
+
+
+@dataclass(frozen=True)
+class ScaleMatch:
+    """Hypotheses of one scale: per query window and per query frame.
+
+    Attributes:
+        size: S frames.
+        match: per query frame (Q,): aligned reference frame and its window's cost.
+        window_start: (K,) long, query start frame of each window.
+        ref_start: (K,) long, best reference start frame (-1 where no hypothesis).
+        cost: (K,) window cost at ``ref_start`` (+inf where no hypothesis).
+        head: (K,) long, offset head with the lowest cost.
+        speed: (K,) float, slope of the matched line (1.0 without speed search).
+    """
+
+    size: int
+    match: Match
+    window_start: torch.Tensor
+    ref_start: torch.Tensor
+    cost: torch.Tensor
+    head: torch.Tensor
+    speed: torch.Tensor
+
+
+def anchor_offset(size: int, anchor: str) -> int:
+    """Position of the anchor frame inside a window of ``size`` frames."""
+    if anchor == "end":
+        return size - 1
+    if anchor == "center":
+        return size // 2
+    raise ValueError(f"anchor must be one of {ANCHORS}, got {anchor!r}")
+
+
+def _check_stride(stride: int, size: int) -> None:
+    if not isinstance(stride, int) or not 1 <= stride <= size:
+        raise ValueError(
+            f"stride must be an int in 1..S (S = {size} frames, the window length), got {stride!r}"
+        )
+
+
+def served_frames(
+    window_start: torch.Tensor, size: int, stride: int, anchor: str, n_query: int
+) -> torch.Tensor:
+    """Which window answers each query frame.
+
+    Args:
+        window_start: (K,) long window start frames.
+        size: S. stride: step between windows (1..S). anchor: "end" or "center".
+        n_query: Q.
+
+    Returns:
+        (Q,) long window index per query frame, -1 for frames no window serves.
+    """
+    _check_stride(stride, size)
+    anchor_at = window_start + anchor_offset(size, anchor)  # (K,)
+    before = stride - 1 if anchor == "end" else stride // 2
+    owner = torch.full((n_query,), -1, dtype=torch.long, device=window_start.device)
+    k = torch.arange(window_start.numel(), device=window_start.device)
+    for j in range(stride):  # stride <= S, a few steps
+        frame = anchor_at - before + j
+        owner[frame] = k
+    return owner
+
+
+def _zscore_finite(x: torch.Tensor, eps: float = 1e-8) -> torch.Tensor:
+    """Z-score over the last dim, ignoring +inf entries (which stay +inf)."""
+    fin = torch.isfinite(x)
+    cnt = fin.sum(-1, keepdim=True).clamp_min(1)
+    xz = torch.where(fin, x, torch.zeros_like(x))
+    mean = xz.sum(-1, keepdim=True) / cnt
+    var = (torch.where(fin, x - mean, torch.zeros_like(x)) ** 2).sum(-1, keepdim=True) / cnt
+    return (x - mean) / var.sqrt().clamp_min(eps)
+
+
+class SequenceMatcher(nn.Module):
+    """Sequence matching at one scale (Algorithm 1): best reference start per query window.
+
+    Args:
+        stride: step between query windows in frames (1 = every frame, S = consecutive).
+        anchor: "end" (window ends at the current frame) or "center".
+        zscore_rows: z-score each query frame's distances over all references before
+            summing (normalises appearance change between traverses).
+        local_contrast_window: SeqSLAM local contrast window in reference frames, or None.
+        speeds: slopes v of the matched lines (reference frames per query frame), e.g.
+            [0.8, 0.9, 1.0, 1.1, 1.25]; None = equal speed (v = 1 only).
+        chunk_rows: query rows per chunk (memory bound: a chunk holds about
+            M x (chunk_rows + S) x R distances and a few sheared copies).
+        top_k: reference frames kept in ``Match.ranked`` per query frame.
+    """
+
+    def __init__(
+        self,
+        *,
+        stride: int = 1,
+        anchor: str = "end",
+        zscore_rows: bool = False,
+        local_contrast_window: int | None = None,
+        speeds: Sequence[float] | None = None,
+        chunk_rows: int = DEFAULT_CHUNK_ROWS,
+        top_k: int = 1,
+    ) -> None:
+        super().__init__()
+        anchor_offset(1, anchor)  # validates the name
+        if not isinstance(stride, int) or stride < 1:
+            raise ValueError(f"stride must be a positive int, got {stride!r}")
+        if local_contrast_window is not None and local_contrast_window < 2:
+            raise ValueError(
+                f"local_contrast_window must be None or >= 2 frames, got {local_contrast_window}"
+            )
+        if chunk_rows < 1:
+            raise ValueError(f"chunk_rows must be >= 1, got {chunk_rows}")
+        if top_k < 1:
+            raise ValueError(f"top_k must be >= 1, got {top_k}")
+        if speeds is not None:
+            speeds = [float(v) for v in speeds]
+            if not speeds or any(v <= 0 for v in speeds):
+                raise ValueError(f"speeds must be None or positive slopes, got {speeds}")
+            if speeds == [1.0]:
+                speeds = None
+        self.stride = stride
+        self.anchor = anchor
+        self.zscore_rows = bool(zscore_rows)
+        self.local_contrast_window = local_contrast_window
+        self.speeds = speeds
+        self.chunk_rows = int(chunk_rows)
+        self.top_k = int(top_k)
+
+    # ------------------------------------------------------------------ engine
+    def window_starts(self, size: int, n_query: int, device: torch.device | None = None) -> torch.Tensor:
+        """(K,) long start frames of the query windows of ``size`` frames."""
+        _check_stride(self.stride, size)
+        return torch.arange(0, n_query - size + 1, self.stride, device=device)
+
+    def distance_rows(self, scale: ScaleEmbeddings, rows: torch.Tensor | slice) -> torch.Tensor:
+        """(M, n, R) normalised squared distances of the selected query frames to all references."""
+        dist = pairwise_sq_dist(scale.query[:, rows], scale.ref)
+        if self.local_contrast_window is not None:
+            dist = local_contrast(dist, self.local_contrast_window)
+        if self.zscore_rows:
+            dist = zscore_rows(dist)
+        return dist
+
+    def window_costs(
+        self, scale: ScaleEmbeddings, starts: torch.Tensor, *, normalise_windows: bool = False
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Costs of the given query windows against every reference start, best over heads.
+
+        Args:
+            scale: the scale's embeddings.
+            starts: (k,) long sorted query window start frames (a chunk).
+            normalise_windows: z-score each head's cost row over reference starts before
+                taking the best head (makes costs comparable across scales).
+
+        Returns:
+            cost: (k, P) best cost over heads (and speeds), P = R - S + 1 without speeds,
+                R with speeds (+inf where a line leaves the reference).
+            choice: (k, P) long, ``head * V + speed_index`` of the best.
+        """
+        size = scale.size
+        k = starts.numel()
+        w0, w1 = int(starts[0]), int(starts[-1])
+        if self.speeds is not None:
+            # Lines are defined on absolute query frames: use contiguous rows.
+            dist = self.distance_rows(scale, slice(w0, w1 + size))  # [M, n, R]
+            seq = sequence_cost_speeds(
+                dist, size, self.speeds, first_row=w0, chunk_rows=max(w1 - w0 + 1, 1)
+            )  # [M, V, n - S + 1, R]
+            seq = seq[:, :, starts - w0]  # [M, V, k, R]
+            seq = seq.permute(2, 0, 1, 3)  # [k, M, V, R]
+        else:
+            # Windows of a chunk span (k - 1) stride + S <= k S rows (stride <= S), so
+            # contiguous rows are never more work than per-window blocks.
+            dist = self.distance_rows(scale, slice(w0, w1 + size))  # [M, n, R]
+            seq = sequence_cost(dist, size, chunk_rows=max(w1 - w0 + 1, 1))  # [M, n-S+1, P]
+            seq = seq[:, starts - w0].permute(1, 0, 2).unsqueeze(2)  # [k, M, 1, P]
+        if normalise_windows:
+            seq = _zscore_finite(seq)
+        flat = seq.reshape(k, -1, seq.shape[-1])  # [k, M*V, P]
+        cost, choice = flat.min(dim=1)
+        return cost, choice
+
+    def windows_per_chunk(self) -> int:
+        """Query windows per chunk, so that a chunk spans about ``chunk_rows`` query rows."""
+        return max(1, self.chunk_rows // self.stride)
+
+    def _speed_values(self, device: torch.device) -> torch.Tensor:
+        return torch.tensor(self.speeds or [1.0], dtype=torch.float64, device=device)
+
+    def aligned_frames(
+        self,
+        window_start: torch.Tensor,
+        ref_start: torch.Tensor,
+        speed: torch.Tensor,
+        frames: torch.Tensor,
+        n_ref: int,
+    ) -> torch.Tensor:
+        """Reference frame aligned with query frame ``frames`` inside the matched window.
+
+        Args:
+            window_start, ref_start: (n,) long. speed: (n,) float slopes.
+            frames: (n,) long query frames inside their windows.
+            n_ref: R (answers are clipped to 0..R-1).
+
+        Returns:
+            (n,) long reference frames (-1 where ref_start is -1).
+        """
+        off = torch.floor(frames.double() * speed + 0.5) - torch.floor(window_start.double() * speed + 0.5)
+        out = (ref_start + off.long()).clamp(0, n_ref - 1)
+        return torch.where(ref_start >= 0, out, ref_start)
+
+    # ----------------------------------------------------------------- forward
+    def forward(self, scale: ScaleEmbeddings) -> ScaleMatch:
+        """Single-scale recognition.
+
+        Args:
+            scale: ScaleEmbeddings (query (M, Q, E), ref (M, R, E), size S).
+
+        Returns:
+            ScaleMatch with per-window hypotheses and the per-frame Match.
+        """
+        size, n_q, n_r = scale.size, scale.n_query, scale.n_ref
+        dev = scale.query.device
+        starts = self.window_starts(size, n_q, dev)
+        n_win = starts.numel()
+        n_speed = len(self.speeds or [1.0])
+        speeds = self._speed_values(dev)
+        top = min(self.top_k, n_r - size + 1)
+        ref_start = torch.full((n_win,), -1, dtype=torch.long, device=dev)
+        cost = torch.full((n_win,), float("inf"), dtype=scale.query.dtype, device=dev)
+        choice = torch.zeros(n_win, dtype=torch.long, device=dev)
+        ranked_start = torch.full((n_win, top), -1, dtype=torch.long, device=dev)
+        per_chunk = self.windows_per_chunk()
+        for c0 in range(0, n_win, per_chunk):
+            st = starts[c0 : c0 + per_chunk]
+            wc, ch = self.window_costs(scale, st)  # [k, P]
+            vals, idx = torch.topk(wc, top, dim=1, largest=False)  # [k, top]
+            ok = torch.isfinite(vals)
+            ranked_start[c0 : c0 + st.numel()] = torch.where(ok, idx, -1)
+            ref_start[c0 : c0 + st.numel()] = torch.where(ok[:, 0], idx[:, 0], -1)
+            cost[c0 : c0 + st.numel()] = vals[:, 0]
+            choice[c0 : c0 + st.numel()] = ch.gather(1, idx[:, :1]).squeeze(1)
+        head, speed_i = choice // n_speed, choice % n_speed
+        window_speed = speeds[speed_i]
+        match = self.frame_match(
+            starts, ref_start, cost, window_speed, size, n_q, n_r, ranked_start=ranked_start
+        )
+        return ScaleMatch(size, match, starts, ref_start, cost, head, window_speed.to(scale.query.dtype))
+
+    def frame_match(
+        self,
+        window_start: torch.Tensor,
+        ref_start: torch.Tensor,
+        cost: torch.Tensor,
+        speed: torch.Tensor,
+        size: int,
+        n_query: int,
+        n_ref: int,
+        *,
+        ranked_start: torch.Tensor | None = None,
+    ) -> Match:
+        """Per-window hypotheses -> per-query-frame Match (aligned frames, window cost).
+
+        Args:
+            window_start, ref_start: (K,) long. cost: (K,). speed: (K,) float64 slopes.
+            size: S. n_query: Q. n_ref: R.
+            ranked_start: optional (K, top) long reference starts in rank order (-1 padded).
+
+        Returns:
+            Match over Q query frames (-1 / +inf for frames no window serves).
+        """
+        dev = window_start.device
+        owner = served_frames(window_start, size, self.stride, self.anchor, n_query)  # (Q,)
+        served = owner >= 0
+        frames = torch.arange(n_query, device=dev)
+        k = owner.clamp(min=0)
+        index = self.aligned_frames(window_start[k], ref_start[k], speed[k].double(), frames, n_ref)
+        index = torch.where(served, index, -1)
+        frame_cost = torch.where(served, cost[k], torch.full_like(cost[k], float("inf")))
+        index = torch.where(torch.isfinite(frame_cost), index, -1)
+        ranked = None
+        if ranked_start is not None:
+            top = ranked_start.shape[1]
+            rk = ranked_start[k]  # [Q, top]
+            ranked = self.aligned_frames(
+                window_start[k, None].expand(-1, top).reshape(-1),
+                rk.reshape(-1),
+                speed[k, None].double().expand(-1, top).reshape(-1),
+                frames[:, None].expand(-1, top).reshape(-1),
+                n_ref,
+            ).reshape(n_query, top)
+            ranked = torch.where(served[:, None], ranked, -1)
+        return Match(index, frame_cost, ranked)
