@@ -1,0 +1,70 @@
+"""Single-frame nearest-neighbour matching, the sequence-free baseline.
+
+Each query frame is matched to the reference frame at the smallest squared
+Euclidean distance in feature space (PCA features, learned embeddings, ...), with
+no temporal information; the distance to that neighbour is the cost used for
+precision-recall. Distances are computed in chunks of query frames, so memory
+stays bounded for long routes; device and dtype follow the inputs.
+"""
+
+from __future__ import annotations
+
+import torch
+
+from mspr_torch.match import Match
+
+# Elements of one (Qc, R) distance block; about 64 MiB in float32.
+_CHUNK_ELEMENTS = 1 << 24
+
+
+def nearest_neighbour(
+    query_feats: torch.Tensor,
+    ref_feats: torch.Tensor,
+    k: int = 5,
+    *,
+    chunk_size: int | None = None,
+) -> Match:
+    """Nearest reference frame of every query frame by squared Euclidean distance.
+
+    Distances use ``|q|^2 + |r|^2 - 2 q.r`` (one matrix product per chunk), clamped
+    at 0; use float64 inputs where near-ties must be resolved exactly.
+
+    Args:
+        query_feats: (Q, E) query features.
+        ref_feats: (R, E) reference features (moved to the device and dtype of
+            ``query_feats``).
+        k: length of the ranked shortlist (>= 1); padded with -1 when R < k.
+        chunk_size: query frames per distance block (default: about 2^24 / R).
+
+    Returns:
+        :class:`Match` with (Q,) index of the nearest reference frame, (Q,) cost =
+        its squared distance (lower = more confident) and (Q, k) ranked references,
+        nearest first.
+    """
+    if query_feats.ndim != 2 or ref_feats.ndim != 2 or query_feats.shape[1] != ref_feats.shape[1]:
+        raise ValueError(
+            f"query_feats and ref_feats must be (Q, E) and (R, E) with the same E, got "
+            f"{tuple(query_feats.shape)} and {tuple(ref_feats.shape)}"
+        )
+    if ref_feats.shape[0] == 0:
+        raise ValueError("ref_feats must hold at least one reference frame, got R = 0")
+    if k < 1:
+        raise ValueError(f"k must be >= 1, got {k}")
+    if chunk_size is not None and chunk_size < 1:
+        raise ValueError(f"chunk_size must be >= 1 or None, got {chunk_size}")
+    if not query_feats.is_floating_point():
+        query_feats = query_feats.float()
+    ref = ref_feats.to(device=query_feats.device, dtype=query_feats.dtype)
+    n_q, n_r = query_feats.shape[0], ref.shape[0]
+    kk = min(k, n_r)
+    chunk = chunk_size or max(1, _CHUNK_ELEMENTS // n_r)
+    ref_sq = (ref * ref).sum(dim=1)  # (R,)
+    cost = query_feats.new_empty(n_q)
+    ranked = torch.full((n_q, k), -1, dtype=torch.long, device=query_feats.device)
+    for a in range(0, n_q, chunk):
+        q = query_feats[a : a + chunk]
+        dist = (q * q).sum(dim=1, keepdim=True) + ref_sq - 2.0 * (q @ ref.T)  # (Qc, R)
+        top_dist, top_idx = dist.clamp_min_(0.0).topk(kk, dim=1, largest=False)  # sorted
+        cost[a : a + chunk] = top_dist[:, 0]
+        ranked[a : a + chunk, :kk] = top_idx
+    return Match(ranked[:, 0].clone(), cost, ranked)
