@@ -21,8 +21,10 @@ overlaps it (within ``fine_margin`` frames); rejected windows get no answer (ind
 ``"fused"`` (default) -- makes the coarse scales' evidence count in the decision and
 in the confidence, not only in narrowing the search. Each scale's window cost row is
 z-scored over all reference starts (comparable across scales and heads); a fine start
-p is scored by the mean over scales of their z-scored costs at the same alignment
-(scale S_c's reference start p + a_1 - a_c, a_s the anchor offsets); the answer is the
+p is scored by the weighted mean over scales of their z-scored costs at the same
+alignment (scale S_c's reference start p + a_1 - a_c, a_s the anchor offsets; weights
+equal, sqrt S or S, default S: on GardensPoint and Corridor with PCA pixel features,
+equal weights let the noisy short windows overrule the long ones); the answer is the
 lowest score among the paper's candidate ranges (with margin, ``restrict=True``) or
 among all starts (``restrict=False``), and that score is the confidence. With ``"end"``
 anchors the fine window's aligned position is the top of the paper's range, so a
@@ -46,6 +48,7 @@ from mspr_torch.matching.single_scale import (
 )
 
 MODES = ("paper", "coherence", "fused")
+WEIGHTINGS = ("equal", "sqrt_length", "length")
 
 
 @dataclass(frozen=True)
@@ -74,6 +77,8 @@ class CoarseToFine(nn.Module):
         fine_margin: frames added on both sides of the fine search range (paper: 0) and
             the overlap tolerance of "coherence".
         restrict: "fused" only: search the coarse candidate ranges (True) or all starts.
+        scale_weights: "fused" only: weight of each scale's z-scored cost in the mean:
+            "equal", "sqrt_length" (sqrt S) or "length" (S).
         matcher: the SequenceMatcher giving stride, anchor, normalisation and chunking
             (the pipeline passes the one built from ``conf/matching``); default
             ``SequenceMatcher()``. Speed search is single-scale only.
@@ -85,6 +90,7 @@ class CoarseToFine(nn.Module):
         mode: str = "fused",
         fine_margin: int = 2,
         restrict: bool = True,
+        scale_weights: str = "length",
         matcher: SequenceMatcher | None = None,
     ) -> None:
         super().__init__()
@@ -95,6 +101,9 @@ class CoarseToFine(nn.Module):
         self.mode = mode
         self.fine_margin = fine_margin
         self.restrict = bool(restrict)
+        if scale_weights not in WEIGHTINGS:
+            raise ValueError(f"scale_weights must be one of {WEIGHTINGS}, got {scale_weights!r}")
+        self.scale_weights = scale_weights
         self.matcher = matcher if matcher is not None else SequenceMatcher()
         if self.matcher.speeds is not None:
             raise ValueError(
@@ -189,7 +198,7 @@ class CoarseToFine(nn.Module):
                 final_start[win] = torch.where(ok, p, -1)
                 final_cost[win] = torch.where(ok, hyp_cost[0, win], torch.full_like(hyp_cost[0, win], inf))
             else:
-                fused = self._fused_scores(rows, scales, alpha, n_r)  # [k, P1]
+                fused = self._fused_scores(rows, scales, alpha, self._weights(scales))  # [k, P1]
                 if self.restrict:
                     fused = torch.where(in_range.any(0), fused, torch.full_like(fused, inf))
                 best, arg = fused.min(dim=1)
@@ -206,24 +215,34 @@ class CoarseToFine(nn.Module):
             )
         return MultiScaleMatch(match, tuple(per_scale), tuple(s.size for s in scales), self.mode)
 
+    def _weights(self, scales: list[ScaleEmbeddings]) -> list[float]:
+        if self.scale_weights == "equal":
+            w = [1.0 for _ in scales]
+        elif self.scale_weights == "sqrt_length":
+            w = [float(s.size) ** 0.5 for s in scales]
+        else:
+            w = [float(s.size) for s in scales]
+        total = sum(w)
+        return [v / total for v in w]
+
     @staticmethod
     def _fused_scores(
-        rows: list[torch.Tensor], scales: list[ScaleEmbeddings], alpha: list[int], n_ref: int
+        rows: list[torch.Tensor], scales: list[ScaleEmbeddings], alpha: list[int], weights: list[float]
     ) -> torch.Tensor:
         """Mean over scales of z-scored window costs at the alignment of each fine start.
 
         Args:
             rows: per scale (k, R - S_s + 1) z-scored costs. scales, alpha: sizes and
-                anchor offsets. n_ref: R.
+                anchor offsets. weights: per scale, summing to 1.
 
         Returns:
             (k, R - S_1 + 1) fused scores; +inf where a scale's aligned window leaves
             the reference.
         """
         fine = rows[0]
-        total = fine.clone()
+        total = fine * weights[0]
         n_p1 = fine.shape[1]
-        for row, a in zip(rows[1:], alpha[1:]):
+        for row, a, wt in zip(rows[1:], alpha[1:], weights[1:]):
             shift = alpha[0] - a  # coarse start = fine start + shift (shift <= 0)
             aligned = torch.full_like(fine, float("inf"))
             # fine start p -> coarse start p + shift, valid in 0..P_c - 1
@@ -231,5 +250,5 @@ class CoarseToFine(nn.Module):
             p_hi = min(n_p1, row.shape[1] - shift)
             if p_hi > p_lo:
                 aligned[:, p_lo:p_hi] = row[:, p_lo + shift : p_hi + shift]
-            total = total + aligned
-        return total / len(rows)
+            total = total + wt * aligned
+        return total

@@ -1,0 +1,9 @@
+# Single-scale sequence matching (Algorithm 1, Eq. 7-8); also the matcher CoarseToFine uses.
+_target_: mspr_torch.matching.SequenceMatcher
+stride: 1                     # 1 = one hypothesis per query frame; = S for consecutive clusters
+anchor: end                   # end (online: window ends at the current frame) | center
+zscore_rows: false            # z-score each query frame's distances over all references
+local_contrast_window: null   # SeqSLAM local contrast (reference frames), e.g. 10; off by default
+speeds: null                  # e.g. [0.8, 0.9, 1.0, 1.1, 1.25] (single-scale only)
+chunk_rows: 512               # query rows per chunk (memory bound)
+top_k: 5                      # reference frames kept per query frame for recall@K

@@ -1,0 +1,120 @@
+"""Distances, normalisations, single-scale recognition and resampling against plain loops."""
+
+import numpy as np
+import pytest
+import torch
+
+from mspr_torch.matching import (
+    ScaleEmbeddings,
+    SequenceMatcher,
+    center_per_traverse,
+    local_contrast,
+    match_to_frames,
+    pairwise_sq_dist,
+    resample_by_distance,
+    zscore_rows,
+)
+from mspr_torch.match import Match
+
+
+def test_pairwise_sq_dist_matches_cdist_batched():
+    g = torch.Generator().manual_seed(0)
+    q, r = torch.randn(3, 7, 5, generator=g, dtype=torch.float64), torch.randn(3, 9, 5, generator=g, dtype=torch.float64)
+    got = pairwise_sq_dist(q, r)
+    torch.testing.assert_close(got, torch.cdist(q, r) ** 2)
+    assert (pairwise_sq_dist(q, q) >= 0).all()
+    with pytest.raises(ValueError, match="leading dims"):
+        pairwise_sq_dist(q, r[:2])
+
+
+def test_normalisations_by_hand():
+    g = torch.Generator().manual_seed(1)
+    d = torch.rand(4, 11, generator=g, dtype=torch.float64)
+    z = zscore_rows(d)
+    torch.testing.assert_close(z[2], (d[2] - d[2].mean()) / d[2].std(unbiased=False))
+    lc = local_contrast(d, 5)
+    for r in (0, 5, 10):
+        win = d[1, max(0, r - 2) : r + 3]
+        torch.testing.assert_close(lc[1, r], (d[1, r] - win.mean()) / win.std(unbiased=False))
+    c = center_per_traverse(d[:, :3], d[:, 3:6])
+    torch.testing.assert_close(c.query.mean(0), torch.zeros(3, dtype=torch.float64))
+
+
+def loop_recognise(query, ref, size, stride, anchor):
+    """Algorithm 1 with explicit loops: per window best (start, head); per frame aligned answer."""
+    m, n_q, _ = query.shape
+    n_r = ref.shape[1]
+    idx = torch.full((n_q,), -1, dtype=torch.long)
+    cost = torch.full((n_q,), float("inf"), dtype=query.dtype)
+    a = size - 1 if anchor == "end" else size // 2
+    before = stride - 1 if anchor == "end" else stride // 2
+    for w in range(0, n_q - size + 1, stride):
+        best, best_p = float("inf"), -1
+        for h in range(m):
+            for p in range(n_r - size + 1):
+                c = sum(float(((query[h, w + t] - ref[h, p + t]) ** 2).sum()) for t in range(size))
+                if c < best:
+                    best, best_p = c, p
+        for j in range(stride):
+            f = w + a - before + j
+            idx[f] = best_p + f - w
+            cost[f] = best
+    return idx, cost
+
+
+@pytest.mark.parametrize("stride,anchor", [(1, "end"), (1, "center"), (3, "end"), (4, "center"), (4, "end")])
+def test_recognition_equals_loop(stride, anchor):
+    g = torch.Generator().manual_seed(stride)
+    ref = torch.randn(2, 30, 4, generator=g, dtype=torch.float64)
+    query = ref[:, 3:28] + 0.7 * torch.randn(2, 25, 4, generator=g, dtype=torch.float64)
+    out = SequenceMatcher(stride=stride, anchor=anchor, chunk_rows=5, top_k=3)(ScaleEmbeddings(4, query, ref))
+    idx, cost = loop_recognise(query, ref, 4, stride, anchor)
+    assert torch.equal(out.match.index, idx)
+    torch.testing.assert_close(out.match.cost, cost)
+    assert out.match.ranked.shape == (25, 3)
+    answered = out.match.index >= 0
+    assert torch.equal(out.match.ranked[answered, 0], out.match.index[answered])
+    assert torch.isinf(out.match.cost[~answered]).all()
+
+
+def test_speed_search_recovers_faster_query():
+    # Query driven 1.25x faster: query frame i shows reference frame ~1.25 i.
+    g = torch.Generator().manual_seed(3)
+    ref = torch.randn(200, 8, generator=g)
+    src = torch.floor(torch.arange(150) * 1.25 + 0.5).long().clamp(max=199)
+    query = ref[src] + 0.6 * torch.randn(150, 8, generator=g)
+    emb = ScaleEmbeddings(16, query, ref)
+    plain = SequenceMatcher()(emb).match
+    fast = SequenceMatcher(speeds=[0.8, 1.0, 1.25])(emb)
+    ok = fast.match.index >= 0
+    err_fast = (fast.match.index[ok] - src[ok]).abs()
+    err_plain = (plain.index[ok] - src[ok]).abs()
+    assert (err_fast <= 1).float().mean() > 0.95
+    assert (fast.speed[fast.ref_start >= 0] == 1.25).float().mean() > 0.9
+    assert (err_fast <= 1).float().mean() > (err_plain <= 1).float().mean()
+
+
+def test_resampling_round_trip():
+    # Query at half the reference speed: two frames per metre step of the reference.
+    ref_d = np.arange(50, dtype=np.float64)  # 1 m per frame
+    q_d = np.arange(100, dtype=np.float64) * 0.5
+    rs_r, rs_q = resample_by_distance(ref_d, 1.0), resample_by_distance(q_d, 1.0)
+    assert rs_r.frames.tolist() == list(range(50))
+    assert rs_q.frames.tolist() == list(range(0, 100, 2))[:50]
+    # an identity match in step space maps back to query frame i -> reference frame ~i/2
+    m = Match(torch.arange(50), torch.zeros(50))
+    back = match_to_frames(m, rs_q, rs_r)
+    assert back.index.shape == (100,)
+    assert (back.index - torch.arange(100) // 2).abs().max() <= 1
+    with pytest.raises(ValueError, match="non-decreasing"):
+        resample_by_distance(np.array([0.0, 2.0, 1.0]), 1.0)
+
+
+def test_bad_arguments():
+    emb = ScaleEmbeddings(4, torch.randn(10, 3), torch.randn(12, 3))
+    with pytest.raises(ValueError, match="stride"):
+        SequenceMatcher(stride=5)(emb)
+    with pytest.raises(ValueError, match="anchor"):
+        SequenceMatcher(anchor="start")
+    with pytest.raises(ValueError, match="size"):
+        ScaleEmbeddings(20, torch.randn(10, 3), torch.randn(12, 3))
