@@ -1,0 +1,250 @@
+"""The one LightningModule: trains every head of a :class:`HeadBank` with LMNN.
+
+All heads (scales x offsets) are trained together: one step embeds the training
+frames with every head at once, (H, N, E), and evaluates the LMNN loss of a
+mini-batch of anchor frames against all training frames, batched over heads
+(Chen et al. 2016, §3.3; Weinberger et al. 2005).
+
+Held-out frames: every ``val_every``-th reference frame (indices
+``val_every - 1, 2 * val_every - 1, ...``; 20 % for ``val_every = 5``) is kept out
+of training entirely (neither anchor, target nor impostor) but keeps its
+place-field labels. Every frame of a field of ``val_every`` frames or more thus
+has training frames around it, and the split is the same for every head and
+every run. The validation criterion is place recognition at the frame level: the
+k-NN accuracy of held-out frames, i.e. whether their nearest training frames under
+the current metric belong to the same place field, averaged over heads
+(``val/knn_acc``), plus one value per head (``val/knn_acc/<key>``).
+"""
+
+from __future__ import annotations
+
+import logging
+from typing import Any, Callable, Iterable, Sequence
+
+import lightning as L
+import torch
+
+from mspr_torch.heads.bank import HeadBank
+from mspr_torch.heads.lmnn import LMNNLoss, select_target_neighbours
+from mspr_torch.heads.mahalanobis import pairwise_sq_dist
+from mspr_torch.scales import Tiling
+
+log = logging.getLogger(__name__)
+
+#: Version of the ``mspr_heads`` block written into checkpoints.
+CHECKPOINT_FORMAT = 1
+
+
+def split_reference(n_frames: int, val_every: int = 5) -> tuple[torch.Tensor, torch.Tensor]:
+    """Deterministic held-out split: every ``val_every``-th frame is held out.
+
+    Args:
+        n_frames: R.
+        val_every: hold out frames ``val_every - 1, 2 * val_every - 1, ...`` (>= 2).
+
+    Returns:
+        (train_idx, val_idx): long index tensors, increasing.
+    """
+    if val_every < 2:
+        raise ValueError(f"val_every must be >= 2 (hold out 1 frame in val_every), got {val_every}")
+    idx = torch.arange(n_frames)
+    is_val = (idx % val_every) == (val_every - 1)
+    if not is_val.any():
+        raise ValueError(f"no held-out frame: {n_frames} frames with val_every={val_every}")
+    return idx[~is_val], idx[is_val]
+
+
+@torch.no_grad()
+def knn_accuracy(
+    query_emb: torch.Tensor,
+    ref_emb: torch.Tensor,
+    query_labels: torch.Tensor,
+    ref_labels: torch.Tensor,
+    k: int = 1,
+    max_chunk_elements: int = 2**24,
+) -> torch.Tensor:
+    """Per-head k-NN classification accuracy of query frames against labelled references.
+
+    The predicted field is the majority label among the k nearest references (ties
+    go to the label whose neighbours rank higher).
+
+    Args:
+        query_emb: (H, Q, E).  ref_emb: (H, R, E).
+        query_labels: (H, Q) long.  ref_labels: (H, R) long.
+        k: neighbours voting.
+
+    Returns:
+        (H,) float accuracy in [0, 1].
+    """
+    h, q, _ = query_emb.shape
+    r = ref_emb.shape[1]
+    if ref_emb.shape[0] != h or query_labels.shape != (h, q) or ref_labels.shape != (h, r):
+        raise ValueError(
+            f"shapes disagree: query_emb {tuple(query_emb.shape)}, ref_emb {tuple(ref_emb.shape)}, "
+            f"query_labels {tuple(query_labels.shape)}, ref_labels {tuple(ref_labels.shape)}"
+        )
+    k = min(k, r)
+    correct = query_emb.new_zeros(h)
+    n_labels = int(max(ref_labels.max(), query_labels.max())) + 1
+    rows = max(1, max_chunk_elements // max(1, h * r))
+    # rank weights 1 + eps * (k - rank): counts decide, earlier ranks break ties
+    w = 1.0 + 1e-3 * torch.arange(k, 0, -1, device=query_emb.device, dtype=query_emb.dtype) / k
+    for s in range(0, q, rows):
+        d = pairwise_sq_dist(query_emb[:, s : s + rows], ref_emb)  # (H, A, R)
+        nn_idx = d.topk(k, dim=2, largest=False).indices  # (H, A, k)
+        nn_lab = ref_labels.gather(1, nn_idx.reshape(h, -1)).reshape(nn_idx.shape)  # (H, A, k)
+        votes = query_emb.new_zeros(h, nn_idx.shape[1], n_labels)
+        votes.scatter_add_(2, nn_lab, w.expand_as(nn_lab).contiguous())
+        pred = votes.argmax(-1)  # (H, A)
+        correct += (pred == query_labels[:, s : s + rows]).to(correct.dtype).sum(1)
+    return correct / q
+
+
+class HeadTrainer(L.LightningModule):
+    """Trains a :class:`HeadBank` on the reference features with an LMNN loss.
+
+    Args:
+        bank: the heads (one per tiling, same keys and order as ``tilings``).
+        loss: the loss object (e.g. :class:`LMNNLoss`).
+        features: (R, P) reference features.
+        tilings: the H tilings, whose (R,) labels define the place fields.
+        optimizer: ``params -> Optimizer`` (a ``_partial_`` from config); None: Adam(lr).
+        lr: learning rate of the default optimizer.
+        val_every: held-out split, see :func:`split_reference`.
+        val_knn_k: k of the validation k-NN accuracy.
+        extra_state: free dict saved with every checkpoint (the pipeline puts its PCA state here).
+        fingerprint: identity of the inputs; a resumed checkpoint must carry the same one.
+    """
+
+    def __init__(
+        self,
+        bank: HeadBank,
+        loss: LMNNLoss,
+        features: torch.Tensor,
+        tilings: Sequence[Tiling],
+        *,
+        optimizer: Callable[[Iterable[torch.nn.Parameter]], torch.optim.Optimizer] | None = None,
+        lr: float = 1e-2,
+        val_every: int = 5,
+        val_knn_k: int = 1,
+        extra_state: dict[str, Any] | None = None,
+        fingerprint: str = "",
+    ) -> None:
+        super().__init__()
+        self.save_hyperparameters(
+            ignore=["bank", "loss", "features", "tilings", "optimizer", "extra_state"]
+        )
+        if features.ndim != 2 or features.shape[1] != bank.in_dim:
+            raise ValueError(
+                f"features must be (R, {bank.in_dim}) for this bank, got {tuple(features.shape)}"
+            )
+        keys = [t.key for t in tilings]
+        if keys != bank.keys:
+            raise ValueError(f"tilings {keys} do not match the bank's heads {bank.keys}")
+        r = features.shape[0]
+        for t in tilings:
+            if t.labels.shape != (r,):
+                raise ValueError(f"tiling {t.key} has {tuple(t.labels.shape)} labels, expected ({r},)")
+        self.bank = bank
+        self.loss = loss
+        self.tilings = list(tilings)
+        self.optimizer_factory = optimizer
+        self.extra_state: dict[str, Any] = dict(extra_state or {})
+        self.fingerprint = fingerprint
+        train_idx, val_idx = split_reference(r, val_every)
+        labels = torch.stack([t.labels for t in tilings])  # (H, R)
+        # Inputs are not checkpointed (they are the pipeline's); they follow the module's device.
+        self.register_buffer("train_x", features[train_idx].detach().clone(), persistent=False)
+        self.register_buffer("val_x", features[val_idx].detach().clone(), persistent=False)
+        self.register_buffer("train_labels", labels[:, train_idx].clone(), persistent=False)
+        self.register_buffer("val_labels", labels[:, val_idx].clone(), persistent=False)
+        self.register_buffer("targets", torch.empty(0, dtype=torch.long), persistent=False)
+
+    @property
+    def n_train(self) -> int:
+        """Number of training (anchor) frames."""
+        return self.train_x.shape[0]
+
+    def on_fit_start(self) -> None:
+        # Target neighbours are fixed once, in the input space (Euclidean on features).
+        k = getattr(self.loss, "k_targets", 3)
+        self.targets = select_target_neighbours(self.train_x, self.train_labels, k)
+        if self.global_step == 0:
+            acc = self.heldout_accuracy()
+            log.info("held-out %d-NN place-field accuracy at start: %.4f (mean over %d heads)",
+                     self.hparams.val_knn_k, float(acc.mean()), len(acc))
+
+    def heldout_accuracy(self) -> torch.Tensor:
+        """(H,) k-NN accuracy of the held-out frames under the current metrics."""
+        return knn_accuracy(
+            self.bank.embed(self.val_x),
+            self.bank.embed(self.train_x),
+            self.val_labels,
+            self.train_labels,
+            k=self.hparams.val_knn_k,
+        )
+
+    def training_step(self, batch: Any, batch_idx: int) -> torch.Tensor:
+        anchors = batch[0] if isinstance(batch, (list, tuple)) else batch  # (A,) training-frame indices
+        emb = self.bank.embed(self.train_x)  # (H, N, E)
+        per_head = self.loss.per_head(emb, self.train_labels, self.targets, anchors=anchors)
+        loss = per_head.mean()
+        self.log("train/loss", loss, prog_bar=True, on_step=False, on_epoch=True,
+                 batch_size=anchors.numel())
+        return loss
+
+    def validation_step(self, batch: Any, batch_idx: int) -> None:
+        acc = self.heldout_accuracy()
+        self.log("val/knn_acc", acc.mean(), prog_bar=True, batch_size=1)
+        for key, a in zip(self.bank.keys, acc):
+            self.log(f"val/knn_acc/{key}", a, batch_size=1)
+
+    def configure_optimizers(self) -> torch.optim.Optimizer:
+        if self.optimizer_factory is None:
+            return torch.optim.Adam(self.bank.parameters(), lr=self.hparams.lr)
+        return self.optimizer_factory(self.bank.parameters())
+
+    def checkpoint_meta(self) -> dict[str, Any]:
+        """Everything needed to rebuild the heads without the training inputs."""
+        return {
+            "format": CHECKPOINT_FORMAT,
+            "scales": [{"size": s.size, "offsets": s.offsets} for s in self.bank.scales],
+            "unit": self.tilings[0].unit,
+            "keys": list(self.bank.keys),
+            "in_dim": self.bank.in_dim,
+            "out_dim": self.bank.out_dim,
+            "tilings": [
+                {"key": t.key, "size": t.scale.size, "m": t.m, "offset": t.offset, "n_fields": t.n_fields}
+                for t in self.tilings
+            ],
+            "labels": torch.stack([t.labels for t in self.tilings]).cpu(),  # (H, R)
+            "loss": {"class": type(self.loss).__name__, **_loss_hparams(self.loss)},
+            "fingerprint": self.fingerprint,
+            "extra_state": self.extra_state,
+        }
+
+    def on_save_checkpoint(self, checkpoint: dict[str, Any]) -> None:
+        checkpoint["mspr_heads"] = self.checkpoint_meta()
+
+    def on_load_checkpoint(self, checkpoint: dict[str, Any]) -> None:
+        meta = checkpoint.get("mspr_heads")
+        if meta is None:
+            raise ValueError("checkpoint has no 'mspr_heads' block: not written by HeadTrainer")
+        if meta["in_dim"] != self.bank.in_dim:
+            raise ValueError(
+                f"checkpoint heads take {meta['in_dim']}-d features, the current features are "
+                f"{self.bank.in_dim}-d"
+            )
+        if meta["keys"] != self.bank.keys:
+            raise ValueError(f"checkpoint heads {meta['keys']} differ from {self.bank.keys}")
+        if self.fingerprint and meta.get("fingerprint") != self.fingerprint:
+            raise ValueError(
+                "checkpoint was trained on other inputs (features, tilings or settings); "
+                "use another output_dir or resume=False"
+            )
+        if not self.extra_state:  # extra state given for this run wins over the stored one
+            self.extra_state = dict(meta.get("extra_state") or {})
+
+
+def _loss_hparams(loss: torch.nn.Module) -> dict[str, Any]:
+    return {k: v for k, v in vars(loss).items() if not k.startswith("_") and k != "training" and isinstance(v, (int, float, str, bool))}

@@ -1,0 +1,313 @@
+"""Train all heads on a reference traverse; resume, fine-tune, reload.
+
+:func:`train_heads` is the stage the pipeline calls: reference features and
+tilings in, a trained :class:`HeadBank` out, with Lightning doing the loop
+(early stopping on held-out place-field accuracy, best and last checkpoints,
+CSV/TensorBoard logs) under ``output_dir``. Like the other pipeline stages it
+skips work already done: a finished run with the same inputs is reloaded, a
+killed one resumes from ``checkpoints/last.ckpt``.
+
+Layout of ``output_dir``::
+
+    checkpoints/best-epoch=NNN.ckpt   best val/knn_acc
+    checkpoints/last.ckpt             end of the latest epoch (resume point)
+    logs/version_*/metrics.csv        CSV logger (and TensorBoard events when installed)
+    heads_done.json                   written when training finished
+"""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+import json
+import logging
+import os
+import tempfile
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable, Iterable, Mapping, Sequence
+
+import lightning as L
+import torch
+from lightning.pytorch.callbacks import EarlyStopping, ModelCheckpoint
+from lightning.pytorch.loggers import CSVLogger
+
+from mspr_torch.heads.bank import HeadBank
+from mspr_torch.heads.lmnn import LMNNLoss
+from mspr_torch.scales import Scale, Tiling
+from mspr_torch.training.datamodule import AnchorDataModule
+from mspr_torch.training.module import CHECKPOINT_FORMAT, HeadTrainer
+
+log = logging.getLogger(__name__)
+
+MONITOR = "val/knn_acc"
+
+#: Trainer defaults; ``trainer=`` (e.g. conf/trainer/default.yaml) overrides them.
+TRAINER_DEFAULTS: dict[str, Any] = {
+    "accelerator": "auto",
+    "devices": 1,
+    "max_epochs": 100,
+    "precision": "32-true",
+    "deterministic": True,
+    "enable_progress_bar": True,
+    "log_every_n_steps": 1,
+    "num_sanity_val_steps": 0,
+}
+
+
+@dataclass(frozen=True, eq=False)
+class HeadCheckpoint:
+    """A checkpoint of :func:`train_heads`, reloaded.
+
+    Attributes:
+        bank: the heads, on CPU (or ``map_location``), in eval mode.
+        tilings: the H tilings the heads were trained on (labels (R,) long).
+        extra_state: the free dict saved with the heads (e.g. the pipeline's PCA state).
+        epoch: epoch at which the checkpoint was written.
+        global_step: optimizer steps done.
+        hparams: the trainer's hyperparameters and the loss settings.
+    """
+
+    bank: HeadBank
+    tilings: list[Tiling]
+    extra_state: dict[str, Any]
+    epoch: int
+    global_step: int
+    hparams: dict[str, Any]
+
+
+def load_head_checkpoint(
+    path: str | Path, expected_in_dim: int | None = None, map_location: str | torch.device = "cpu"
+) -> HeadCheckpoint:
+    """Rebuild the heads (and their tilings) from a checkpoint of :func:`train_heads`.
+
+    Args:
+        path: a ``.ckpt`` file.
+        expected_in_dim: feature size the caller will feed (P); a mismatch raises a
+            ValueError naming both sizes.
+        map_location: where to load the tensors.
+
+    Returns:
+        The :class:`HeadCheckpoint`.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"no head checkpoint at {path}")
+    ckpt = torch.load(path, map_location=map_location, weights_only=False)
+    meta = ckpt.get("mspr_heads")
+    if meta is None:
+        raise ValueError(f"{path} has no 'mspr_heads' block: not a head checkpoint")
+    if meta.get("format") != CHECKPOINT_FORMAT:
+        raise ValueError(f"{path}: head checkpoint format {meta.get('format')}, expected {CHECKPOINT_FORMAT}")
+    if expected_in_dim is not None and meta["in_dim"] != expected_in_dim:
+        raise ValueError(
+            f"{path}: heads were trained on {meta['in_dim']}-d features, "
+            f"but the current features are {expected_in_dim}-d"
+        )
+    scales = [Scale(size=s["size"], offsets=s["offsets"]) for s in meta["scales"]]
+    bank = HeadBank(scales, in_dim=meta["in_dim"], out_dim=meta["out_dim"])
+    bank.load_heads({"L": ckpt["state_dict"]["bank.L"]})
+    bank = bank.to(map_location).eval()
+    by_size = {s.size: s for s in scales}
+    tilings = []
+    for t, labels in zip(meta["tilings"], meta["labels"]):
+        tilings.append(Tiling(scale=by_size[t["size"]], m=t["m"], offset=t["offset"], labels=labels.cpu(),
+                              n_fields=t["n_fields"], unit=meta["unit"]))
+    return HeadCheckpoint(
+        bank=bank,
+        tilings=tilings,
+        extra_state=dict(meta.get("extra_state") or {}),
+        epoch=int(ckpt.get("epoch", -1)),
+        global_step=int(ckpt.get("global_step", -1)),
+        hparams={**dict(ckpt.get("hyper_parameters", {})), "loss": meta.get("loss", {})},
+    )
+
+
+def load_head_bank(
+    path: str | Path, expected_in_dim: int | None = None, map_location: str | torch.device = "cpu"
+) -> HeadBank:
+    """The :class:`HeadBank` of a checkpoint (see :func:`load_head_checkpoint`)."""
+    return load_head_checkpoint(path, expected_in_dim, map_location).bank
+
+
+def _scales_of(tilings: Sequence[Tiling]) -> list[Scale]:
+    scales: list[Scale] = []
+    for t in tilings:
+        if not scales or scales[-1] != t.scale:
+            scales.append(t.scale)
+    return scales
+
+
+def _fingerprint(features: torch.Tensor, tilings: Sequence[Tiling], settings: dict) -> str:
+    h = hashlib.sha256()
+    f = features.detach().cpu().contiguous()
+    h.update(f"{tuple(f.shape)}{f.dtype}".encode())
+    h.update(f.numpy().tobytes())
+    for t in tilings:
+        h.update(t.key.encode())
+        h.update(t.labels.cpu().numpy().tobytes())
+    h.update(json.dumps(settings, sort_keys=True, default=str).encode())
+    return h.hexdigest()
+
+
+def _write_json(path: Path, obj: dict) -> None:
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
+    with os.fdopen(fd, "w") as f:
+        json.dump(obj, f, indent=2)
+    os.replace(tmp, path)
+
+
+def train_heads(
+    ref_features: torch.Tensor,
+    tilings: Sequence[Tiling],
+    *,
+    output_dir: str | Path,
+    out_dim: int | None = None,
+    loss: LMNNLoss | None = None,
+    optimizer: Callable[[Iterable[torch.nn.Parameter]], torch.optim.Optimizer] | None = None,
+    lr: float = 1e-2,
+    trainer: Mapping[str, Any] | None = None,
+    batch_size: int | None = 1024,
+    val_every: int = 5,
+    val_knn_k: int = 1,
+    patience: int = 5,
+    min_delta: float = 0.0,
+    seed: int = 0,
+    init_state: HeadBank | Mapping[str, torch.Tensor] | None = None,
+    resume: bool = True,
+    extra_state: dict[str, Any] | None = None,
+) -> HeadBank:
+    """Train one LMNN Mahalanobis head per tiling, all together, and return the best.
+
+    Args:
+        ref_features: (R, P) reference features (after PCA).
+        tilings: the H tilings from :func:`mspr_torch.scales.build_tilings` (labels (R,)).
+        output_dir: folder for checkpoints, logs and the completion marker.
+        out_dim: E of every head; None for square heads (E = P).
+        loss: the loss object; None for ``LMNNLoss()`` (k=3, margin 1, mu 0.5).
+        optimizer: ``params -> Optimizer`` (a Hydra ``_partial_``); None for Adam(lr).
+        lr: learning rate of the default Adam.
+        trainer: Lightning ``Trainer`` keyword arguments overriding :data:`TRAINER_DEFAULTS`
+            (accelerator, devices, max_epochs, precision, ...).
+        batch_size: anchor frames per step (each against all training frames); None for
+            full batch.
+        val_every: every ``val_every``-th frame is held out (5 -> 20 %).
+        val_knn_k: k of the validation k-NN accuracy.
+        patience: epochs without improvement of ``val/knn_acc`` before stopping.
+        min_delta: smallest accuracy gain counted as an improvement.
+        seed: seeds everything (``seed_everything``) and the anchor shuffling.
+        init_state: heads to start from (fine-tuning), a HeadBank or its state dict with
+            the same keys and shapes; None for the Euclidean start.
+        resume: reuse ``output_dir``: return a finished run with the same inputs, or
+            continue a killed one from ``checkpoints/last.ckpt``. False trains afresh.
+        extra_state: dict stored in every checkpoint (e.g. PCA state); see
+            :func:`load_head_checkpoint`.
+
+    Returns:
+        The bank of the best checkpoint (highest held-out accuracy), in eval mode, on
+        the device of ``ref_features``.
+    """
+    tilings = list(tilings)
+    if ref_features.ndim != 2:
+        raise ValueError(f"ref_features must be (R, P), got {tuple(ref_features.shape)}")
+    if not tilings:
+        raise ValueError("tilings must not be empty")
+    loss = LMNNLoss() if loss is None else loss
+    trainer_kwargs = {**TRAINER_DEFAULTS, **dict(trainer or {})}
+    output_dir = Path(output_dir)
+    ckpt_dir = output_dir / "checkpoints"
+    ckpt_dir.mkdir(parents=True, exist_ok=True)
+    done_path = output_dir / "heads_done.json"
+    in_dim = ref_features.shape[1]
+
+    settings = {
+        "out_dim": out_dim, "loss": repr(loss), "optimizer": _callable_repr(optimizer), "lr": lr,
+        "batch_size": batch_size, "val_every": val_every, "val_knn_k": val_knn_k,
+        "patience": patience, "min_delta": min_delta, "seed": seed,
+        "init_state": None if init_state is None else _state_digest(init_state),
+    }
+    fingerprint = _fingerprint(ref_features, tilings, settings)
+
+    if resume and done_path.is_file():
+        done = json.loads(done_path.read_text())
+        best = Path(done.get("best", ""))
+        finished = done.get("early_stopped") or (done.get("max_epochs") or 0) >= (
+            trainer_kwargs.get("max_epochs") or 0
+        )
+        if done.get("fingerprint") == fingerprint and best.is_file() and finished:
+            log.info("heads already trained in %s, loading %s", output_dir, best.name)
+            return load_head_bank(best, in_dim, map_location=ref_features.device)
+
+    L.seed_everything(seed, workers=True, verbose=False)
+    bank = HeadBank(_scales_of(tilings), in_dim=in_dim, out_dim=out_dim)
+    if init_state is not None:
+        bank.load_heads(init_state)
+    module = HeadTrainer(
+        bank, loss, ref_features, tilings, optimizer=optimizer, lr=lr, val_every=val_every,
+        val_knn_k=val_knn_k, extra_state=extra_state, fingerprint=fingerprint,
+    )
+    data = AnchorDataModule(module.n_train, batch_size=batch_size, seed=seed)
+    checkpoint = ModelCheckpoint(
+        dirpath=ckpt_dir, filename="best-{epoch:03d}", monitor=MONITOR, mode="max",
+        save_top_k=1, auto_insert_metric_name=False,
+    )
+    # The resume point, rewritten after every epoch. (Lightning's save_last only
+    # writes when the monitored checkpoint improved.)
+    last_checkpoint = ModelCheckpoint(
+        dirpath=ckpt_dir, filename="last", monitor=None, save_top_k=1, every_n_epochs=1,
+        enable_version_counter=False,
+    )
+    stopper = EarlyStopping(monitor=MONITOR, mode="max", patience=patience, min_delta=min_delta)
+    loggers: list = [CSVLogger(output_dir, name="logs")]
+    try:
+        from lightning.pytorch.loggers import TensorBoardLogger
+        import tensorboard  # noqa: F401
+
+        loggers.append(TensorBoardLogger(output_dir, name="logs", version=loggers[0].version))
+    except ImportError:
+        pass
+    pl_trainer = L.Trainer(
+        **trainer_kwargs,
+        default_root_dir=output_dir,
+        callbacks=[checkpoint, last_checkpoint, stopper],
+        logger=loggers,
+    )
+    last = ckpt_dir / "last.ckpt"
+    ckpt_path = str(last) if resume and last.is_file() else None
+    if ckpt_path:
+        log.info("resuming head training from %s", last)
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", ".*does not have many workers.*")
+        warnings.filterwarnings("ignore", ".*exists and is not empty.*")
+        pl_trainer.fit(module, datamodule=data, ckpt_path=ckpt_path)
+
+    best = checkpoint.best_model_path or str(last)
+    _write_json(done_path, {
+        "best": str(Path(best).resolve()),
+        "best_score": None if checkpoint.best_model_score is None else float(checkpoint.best_model_score),
+        "epochs": pl_trainer.current_epoch,
+        "max_epochs": trainer_kwargs.get("max_epochs"),
+        "early_stopped": stopper.stopped_epoch > 0,
+        "global_step": pl_trainer.global_step,
+        "fingerprint": fingerprint,
+    })
+    return load_head_bank(best, in_dim, map_location=ref_features.device)
+
+
+def _callable_repr(fn: Any) -> str:
+    """Stable description of an optimizer factory (no memory addresses)."""
+    if fn is None:
+        return "None"
+    if isinstance(fn, functools.partial):
+        return f"partial({_callable_repr(fn.func)}, {fn.args!r}, {sorted(fn.keywords.items())!r})"
+    return f"{getattr(fn, '__module__', '')}.{getattr(fn, '__qualname__', type(fn).__name__)}"
+
+
+def _state_digest(state: HeadBank | Mapping[str, torch.Tensor]) -> str:
+    sd = state.state_dict() if isinstance(state, HeadBank) else state
+    h = hashlib.sha256()
+    for k in sorted(sd):
+        h.update(k.encode())
+        h.update(sd[k].detach().cpu().contiguous().numpy().tobytes())
+    return h.hexdigest()
