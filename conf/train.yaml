@@ -18,6 +18,14 @@ paths:
   # Feature cache shared across runs (keyed by route files + backbone config).
   cache_dir: ${oc.env:MSPR_CACHE_DIR,${mspr_project_root:}/.cache/features}
 
+pipeline:
+  # Subtract each traverse's own mean feature before matching (normalises global
+  # appearance change between traverses; the reference is already centred by PCA).
+  center_per_traverse: true
+  # Resample both traverses to uniform distance steps before sequence matching when
+  # both carry odometry/positions: auto (median reference step), metres, or null (off).
+  resample_step_m: auto
+
 seed: 0
 device: auto          # auto | cpu | cuda | cuda:1 ...
 init_from: null       # checkpoint to start the heads from (fine-tuning)
