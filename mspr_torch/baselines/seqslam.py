@@ -212,20 +212,17 @@ def enhance_contrast(diff: torch.Tensor, window: int = 10) -> torch.Tensor:
     cols = torch.arange(n_r, device=device)
     lo = (cols - half).clamp_min(0)  # (R,) first column of each window
     hi = (cols + half).clamp_max(n_r - 1) + 1  # (R,) one past its last column
-    count = (hi - lo).to(torch.float64)  # (R,)
     # Window sums from prefix sums, in float64 on row-centred values so that the
     # one-pass variance sum(x^2) - sum(x)^2 / n keeps full float32 accuracy.
     acc_dtype = torch.float64 if device.type != "mps" else torch.float32
+    count = (hi - lo).to(acc_dtype)  # (R,)
     out = torch.empty_like(diff)
     chunk = max(1, _CHUNK_ELEMENTS // (n_r * 4))
     for a in range(0, n_q, chunk):
         x = diff[a : a + chunk].to(acc_dtype)
         x = x - x.mean(dim=1, keepdim=True)
-        zero = x.new_zeros((x.shape[0], 1))
-        c1 = torch.cat([zero, x.cumsum(dim=1)], dim=1)  # (Qc, R + 1)
-        c2 = torch.cat([zero, (x * x).cumsum(dim=1)], dim=1)
-        s1 = c1[:, hi] - c1[:, lo]  # (Qc, R) window sums
-        s2 = c2[:, hi] - c2[:, lo]
+        s1 = _window_sums(x, half)  # (Qc, R)
+        s2 = _window_sums(x * x, half)
         mean = s1 / count
         var = ((s2 - s1 * mean) / (count - 1)).clamp_min(0.0)
         # A constant window leaves rounding noise of about 1e-16 * mean square.
@@ -234,6 +231,16 @@ def enhance_contrast(diff: torch.Tensor, window: int = 10) -> torch.Tensor:
         z = (x - mean) / torch.where(std > 0, std, torch.ones_like(std))
         out[a : a + chunk] = torch.where(std > 0, z, torch.zeros_like(z)).to(diff.dtype)
     return out.sub_(out.min())
+
+
+def _window_sums(x: torch.Tensor, half: int) -> torch.Tensor:
+    """(Qc, R) -> (Qc, R): sum of x[:, r - half : r + half + 1], the window cut at the ends."""
+    prefix = F.pad(x.cumsum(dim=1), (1, 0))  # (Qc, R + 1), prefix[:, j] = sum of x[:, :j]
+    # Repeat the first and last prefix sums so that shifted slices clamp at the ends:
+    # [Qc, R + 1] -> [Qc, R + 1 + 2 * half]
+    prefix = F.pad(prefix[None], (half, half), mode="replicate")[0]
+    n_r = x.shape[1]
+    return prefix[:, 2 * half + 1 : 2 * half + 1 + n_r] - prefix[:, :n_r]
 
 
 # --------------------------------------------------------------------------- trajectory search
@@ -389,15 +396,15 @@ def trajectory_search(
     for a in range(first, last + 1, chunk):
         b = min(a + chunk, last + 1)
         qs = torch.arange(a, b, device=device)  # anchors of this chunk
-        # acc[q, v, s] = sum_t DD[q - anchor + t, s + off[v, t]]: for one (v, t) the term
+        # acc[v, q, s] = sum_t DD[q - anchor + t, s + off[v, t]]: for one (v, t) the term
         # is a shifted block of DD, so every start and every query frame of the chunk
         # is added at once (same values as gathering each trajectory, without the
         # index tensors).
-        acc = torch.zeros((b - a, n_v, n_r), dtype=dtype, device=device)
+        acc = torch.zeros((n_v, b - a, n_r), dtype=dtype, device=device)  # [V, Qc, R]
         for v, offs in enumerate(offsets_list):
             for t, off in enumerate(offs):
-                acc[:, v] += dd_pad[a - anchor + t : b - anchor + t, off : off + n_r]
-        start_score, best_v = acc.min(dim=1)  # (Qc, R): best velocity per start
+                acc[v] += dd_pad[a - anchor + t : b - anchor + t, off : off + n_r]
+        start_score, best_v = acc.min(dim=0)  # (Qc, R): best velocity per start
         best, best_s = start_score.min(dim=1)  # (Qc,), first minimum as MATLAB's min
         near = (starts[None, :] - best_s[:, None]).abs() <= half_u  # (Qc, R)
         second = start_score.masked_fill(near, math.inf).min(dim=1).values
