@@ -201,7 +201,8 @@ def format_table(methods: Mapping[str, Mapping | MethodMetrics], *, markdown: bo
         The table, one line per method, without a trailing newline.
     """
     entries = {
-        name: m.to_dict() if isinstance(m, MethodMetrics) else dict(m) for name, m in methods.items()
+        name: m.to_dict() if isinstance(m, MethodMetrics) else dict(m)
+        for name, m in methods.items()
     }
     columns = list(TABLE_COLUMNS)
     if any(e.get("recall_at_5") is not None for e in entries.values()):

@@ -235,7 +235,7 @@ def evaluate_match(
     query_positions_m: np.ndarray | torch.Tensor | None = None,
     reference_positions_m: np.ndarray | torch.Tensor | None = None,
 ) -> MethodMetrics:
-    """All scalar metrics of one method; the curves come from :func:`pr_curve` / :func:`error_recall`.
+    """All scalar metrics of one method (curves: :func:`pr_curve`, :func:`error_recall`).
 
     Args:
         match: Q hypotheses; ``match.ranked`` (Q, K >= 5) enables recall@5.
@@ -339,7 +339,7 @@ def _check_inputs(
             "ground_truth has no query frame with a correct reference frame; recall is undefined"
         )
     # the cost of unanswered frames is ignored; +inf keeps it out of every threshold
-    cost = torch.where(index >= 0, cost.double(), torch.full_like(cost, math.inf, dtype=torch.float64))
+    cost = torch.where(index >= 0, cost.double(), math.inf)
     return Match(index.long(), cost, ranked), gt
 
 

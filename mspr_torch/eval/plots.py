@@ -17,7 +17,6 @@ from pathlib import Path
 import matplotlib
 import numpy as np
 import torch
-import torch.nn.functional as F
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
@@ -121,7 +120,7 @@ def plot_ground_truth(
     n_q, n_r = ground_truth.shape
     fig = _figure((7.2, 6.0))
     ax = fig.add_subplot()
-    gt_img, _ = _downsample(ground_truth.detach().cpu().T.float(), max_pixels, "max")  # (R, Q)
+    gt_img, _ = _downsample(ground_truth.detach().cpu().T, max_pixels, "max")  # (R, Q)
     ax.imshow(
         gt_img, cmap="Greys", vmin=0, vmax=3, origin="lower", aspect="auto",
         extent=(-0.5, n_q - 0.5, -0.5, n_r - 0.5), interpolation="nearest",
@@ -129,16 +128,15 @@ def plot_ground_truth(
     size = float(np.clip(3000 / max(n_q, 1), 3, 30))
     q = np.arange(n_q)
     groups = [
-        (accepted & correct, "accepted, correct (TP)", "o", _TP, {}),
-        (accepted & ~correct, "accepted, wrong (FP)", "X", _FP, {}),
-        (answered & ~accepted & correct, "rejected, correct (miss)", "o", _MISS,
-         {"facecolors": "none"}),
-        (answered & ~accepted & ~correct, "rejected, wrong", "x", _REJ, {}),
+        (accepted & correct, "accepted, correct (TP)", {"marker": "o", "c": _TP}),
+        (accepted & ~correct, "accepted, wrong (FP)", {"marker": "X", "c": _FP}),
+        (answered & ~accepted & correct, "rejected, correct (miss)",
+         {"marker": "o", "facecolors": "none", "edgecolors": _MISS}),
+        (answered & ~accepted & ~correct, "rejected, wrong", {"marker": "x", "c": _REJ}),
     ]
-    for mask, label, marker, color, kw in groups:
-        kw = {"edgecolors": color, **kw} if marker == "o" else {"c": color}
-        ax.scatter(q[mask], index[mask], s=size, marker=marker, lw=0.8,
-                   label=f"{label}: {int(mask.sum())}", **kw)
+    for mask, label, style in groups:
+        ax.scatter(q[mask], index[mask], s=size, lw=0.8, label=f"{label}: {int(mask.sum())}",
+                   **style)
     missing = ~answered
     ax.scatter(q[missing], np.full(int(missing.sum()), 0.01), s=size, marker="|", c=_REJ,
                transform=ax.get_xaxis_transform(), clip_on=False,
@@ -187,8 +185,8 @@ def plot_cost_matrix(
     if not isinstance(cost, torch.Tensor) or cost.ndim != 2 or min(cost.shape) == 0:
         got = tuple(cost.shape) if hasattr(cost, "shape") else type(cost).__name__
         raise ValueError(f"cost must be a non-empty (Q', R') tensor, got {got}")
-    cost = cost.detach().cpu().double()
-    cost = torch.where(torch.isfinite(cost), cost, math.nan)
+    cost = cost.detach().cpu().float()
+    cost = torch.where(torch.isfinite(cost), cost, math.nan)  # drawn grey
     n_rows, n_cols = cost.shape
     img, _ = _downsample(cost.T, max_pixels, "min")  # (R', Q') image: y = reference
     finite = img[np.isfinite(img)]
@@ -381,7 +379,11 @@ def _save(fig: Figure, path: str | Path, dpi: int, tight: bool = True) -> Path:
 
 
 def _downsample(mat: torch.Tensor, max_pixels: int, reduce: str) -> tuple[np.ndarray, int]:
-    """Pool an (H, W) matrix by an integer factor to at most ``max_pixels`` (NaN kept)."""
+    """Pool an (H, W) matrix by an integer factor to at most ``max_pixels`` pixels.
+
+    Bool matrices are pooled with "any"; float ones with min or max ignoring NaN
+    (a block of NaN stays NaN). Returns the pooled array and the factor.
+    """
     if max_pixels < 1:
         raise ValueError(f"max_pixels must be >= 1, got {max_pixels}")
     h, w = mat.shape
@@ -389,14 +391,19 @@ def _downsample(mat: torch.Tensor, max_pixels: int, reduce: str) -> tuple[np.nda
     while math.ceil(h / factor) * math.ceil(w / factor) > max_pixels:
         factor += 1
     if factor == 1:
-        return mat.numpy(), 1
-    x = mat.double()
-    nan = torch.isnan(x)
-    sign = -1.0 if reduce == "min" else 1.0
-    x = torch.where(nan, -math.inf, sign * x)[None, None]  # (1, 1, H, W)
-    pooled = F.max_pool2d(x, factor, ceil_mode=True)[0, 0]  # (ceil(H/f), ceil(W/f))
-    pooled = torch.where(torch.isinf(pooled) & (pooled < 0), math.nan, sign * pooled)
-    return pooled.numpy(), factor
+        return (mat.float() if mat.dtype == torch.bool else mat).numpy(), 1
+    hp, wp = math.ceil(h / factor) * factor, math.ceil(w / factor) * factor
+    if mat.dtype == torch.bool:
+        padded = mat.new_zeros(hp, wp)
+        padded[:h, :w] = mat
+        blocks = padded.view(hp // factor, factor, wp // factor, factor)  # (h', f, w', f)
+        return blocks.any(dim=3).any(dim=1).float().numpy(), factor
+    fill = math.inf if reduce == "min" else -math.inf
+    padded = mat.new_full((hp, wp), fill)
+    padded[:h, :w] = torch.where(torch.isnan(mat), fill, mat)
+    blocks = padded.view(hp // factor, factor, wp // factor, factor)  # (h', f, w', f)
+    pooled = blocks.amin(dim=(1, 3)) if reduce == "min" else blocks.amax(dim=(1, 3))
+    return torch.where(pooled == fill, math.nan, pooled).numpy(), factor
 
 
 def _index_array(index: torch.Tensor, n_q: int, n_r: int, name: str) -> np.ndarray:

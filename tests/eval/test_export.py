@@ -126,7 +126,8 @@ def test_format_table_adds_recall_at_5_when_present() -> None:
     m = Match(torch.tensor([0, 1, 2, 3]), torch.tensor([0.1, 0.2, 0.3, 0.4]), ranked)
     lines = format_table({"a": evaluate_match(m, GT), "b": {"recall_at_100p": 0.5}}).splitlines()
     assert lines[0].split()[-1] == "R@5"
-    assert lines[2].split()[-1] == "1.000" and lines[3].split() == ["b", "0.500", "-", "-", "-", "-"]
+    assert lines[2].split()[-1] == "1.000"
+    assert lines[3].split() == ["b", "0.500", "-", "-", "-", "-"]
 
 
 def test_atomic_open_keeps_old_file_when_writer_raises(tmp_path) -> None:

@@ -17,9 +17,11 @@ from mspr_torch.eval import (
     average_precision,
     correct_matches,
     error_recall,
+    error_recall_curve,
     evaluate_match,
     localisation_error,
     pr_curve,
+    precision_recall_curve,
     recall_at_1,
     recall_at_100p,
     recall_at_k,
@@ -35,6 +37,10 @@ def _gt(rows: list[list[int]], n_r: int) -> torch.Tensor:
     for q, refs in enumerate(rows):
         gt[q, refs] = True
     return gt
+
+
+def _f64(values: list[float]) -> torch.Tensor:
+    return torch.tensor(values, dtype=torch.float64)
 
 
 def _match(index, cost, ranked=None) -> Match:
@@ -54,11 +60,11 @@ M5 = _match([0, 2, 2, 1, -1], [0.1, 0.3, 0.2, 0.2, INF])
 
 def test_hand_computed_five_queries_curve() -> None:
     curve = pr_curve(M5, GT5)
-    torch.testing.assert_close(curve.thresholds, torch.tensor([-INF, 0.1, 0.2, 0.3], dtype=torch.float64))
+    torch.testing.assert_close(curve.thresholds, _f64([-INF, 0.1, 0.2, 0.3]))
     assert curve.n_accepted.tolist() == [0, 1, 3, 4]
     assert curve.n_correct.tolist() == [0, 1, 2, 2]
-    torch.testing.assert_close(curve.precision, torch.tensor([1, 1, 2 / 3, 1 / 2], dtype=torch.float64))
-    torch.testing.assert_close(curve.recall, torch.tensor([0, 1 / 4, 2 / 4, 2 / 4], dtype=torch.float64))
+    torch.testing.assert_close(curve.precision, _f64([1, 1, 2 / 3, 1 / 2]))
+    torch.testing.assert_close(curve.recall, _f64([0, 1 / 4, 2 / 4, 2 / 4]))
 
 
 def test_hand_computed_five_queries_metrics() -> None:
@@ -75,7 +81,8 @@ def test_hand_computed_five_queries_metrics() -> None:
     assert m.mean_error_at_100p == 0.0 and m.median_error_at_100p == 0.0
     assert correct_matches(M5, GT5).tolist() == [True, False, True, False, False]
     d = m.to_dict()
-    assert {"recall_at_100p", "auc", "ap", "recall_at_1", "n_queries", "n_with_ground_truth"} <= set(d)
+    required = {"recall_at_100p", "auc", "ap", "recall_at_1", "n_queries", "n_with_ground_truth"}
+    assert required <= set(d)
 
 
 def test_all_correct_with_ties() -> None:
@@ -232,7 +239,8 @@ def test_ap_is_torchmetrics_ap_rescaled(seed: int) -> None:
     correct = correct_matches(match, gt)[answered]
     tm_ap = binary_average_precision(1.0 - match.cost[answered], correct.long()).item()
     m = evaluate_match(match, gt)
-    assert m.ap == pytest.approx(tm_ap * int(correct.sum()) / m.n_with_ground_truth, rel=1e-6)  # torchmetrics sums in float32
+    # torchmetrics sums in float32
+    assert m.ap == pytest.approx(tm_ap * int(correct.sum()) / m.n_with_ground_truth, rel=1e-6)
 
 
 def test_ap_equals_torchmetrics_when_every_gt_frame_is_answered_correctly() -> None:
@@ -255,6 +263,22 @@ def test_auc_matches_numpy_trapezoid() -> None:
     assert auc(curve) == pytest.approx(trapezoid(curve.precision.numpy(), curve.recall.numpy()))
     assert recall_at_100p(curve) == pytest.approx(evaluate_match(match, gt).recall_at_100p)
     assert average_precision(curve) == pytest.approx(evaluate_match(match, gt).ap)
+    assert curve.recall[-1].item() == pytest.approx(recall_at_1(match, gt))  # all accepted
+
+
+def test_curve_functions_check_their_inputs() -> None:
+    cost, correct = torch.tensor([0.1, 0.2]), torch.tensor([True, True])
+    assert precision_recall_curve(cost, correct, 4).recall.tolist() == [0.0, 0.25, 0.5]
+    with pytest.raises(ValueError, match="finite"):
+        precision_recall_curve(torch.tensor([0.1, INF]), correct, 4)
+    with pytest.raises(ValueError, match="n_with_ground_truth"):
+        precision_recall_curve(cost, correct, 1)
+    with pytest.raises(ValueError, match="bool"):
+        precision_recall_curve(cost, torch.tensor([1, 0]), 4)
+    with pytest.raises(ValueError, match="unit"):
+        error_recall_curve(cost, correct, torch.zeros(2), 4, "km")
+    with pytest.raises(ValueError, match="shape"):
+        error_recall_curve(cost, correct, torch.zeros(3), 4, "m")
 
 
 def test_recall_at_1_counts_only_frames_with_ground_truth() -> None:

@@ -138,8 +138,8 @@ def test_downsample_keeps_minimum_and_maximum() -> None:
     low, factor = _downsample(mat, 25, "min")
     assert factor == 2 and low.shape == (5, 5)
     assert low[1, 3] == -1.0 and low.min() == -1.0 and low[0, 0] == 5.0  # NaN ignored
-    mask = torch.zeros(9, 9)
-    mask[8, 8] = 1.0
+    mask = torch.zeros(9, 9, dtype=torch.bool)
+    mask[8, 8] = True
     high, _ = _downsample(mask, 9, "max")
     assert high.shape == (3, 3) and high[2, 2] == 1.0 and high.sum() == 1.0
     all_nan, _ = _downsample(torch.full((4, 4), math.nan), 4, "min")
