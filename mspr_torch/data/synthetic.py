@@ -15,11 +15,11 @@ a hazy skyline far behind and a sky with clouds. A fraction ``aliasing`` of the 
 is made of a few multi-block motifs, each repeated about four times with small
 differences (colour jitter, lit windows, door colours).
 
-Camera. A pinhole camera looking sideways at the facades (90 degree horizontal field of
-view, 1.6 m high, facades 10 m away): every layer is rendered in perspective from its
-depth, so nearer layers move faster across the image (parallax) and the ground is a
-true plane. The reference drives at a constant speed, one frame every
-``frame_spacing_m`` metres, in good daylight.
+Camera. A pinhole camera looking sideways at the facades (60 degree horizontal field of
+view, 1.6 m high, facades 12 m away, so one frame sees about 14 m of facade): every layer
+is rendered in perspective from its depth, so nearer layers move faster across the
+image (parallax) and the ground is a true plane. The reference drives at a constant
+speed, one frame every ``frame_spacing_m`` metres, in good daylight.
 
 Query. The same street at dusk: darker, warmer, lower contrast, a gamma change, a
 different sky, some windows lit, more sensor noise and slight blur; driven at a
@@ -28,9 +28,12 @@ and frames are not one-to-one), up to ``query_lateral_m`` metres further from th
 facades (a lane offset, which changes the scale of every layer) with small pitch and
 roll jitter. Ground truth comes from positions: query frame q matches reference frame r
 when they are within ``tolerance_m`` metres (default 3 m, i.e. +-3 reference frames at
-the default 1 m spacing, about a seventh of the ~22 m of facade one frame sees).
+the default 1 m spacing, about a fifth of the facade one frame sees).
 
-Generating the default pair (600 reference frames of 96x128) takes about a second.
+Measured with 24x32 grayscale thumbnails on the default pair: single-frame nearest
+neighbour finds a correct reference frame for 75% of the queries, a 48-frame sequence
+for 95% (see ``tests/data/test_synthetic.py``). Generating the default pair (600
+reference frames of 96x128) takes about 1.3 s of CPU time.
 """
 
 from __future__ import annotations

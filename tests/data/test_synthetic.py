@@ -115,8 +115,8 @@ def test_query_appearance_differs_from_reference(default_pair):
     d = np.linalg.norm(qry.positions_m[:, None] - ref.positions_m[None], axis=2)
     nearest = d.argmin(axis=1)
     diff = np.abs(qry.frames.astype(np.float32) - ref.frames[nearest].astype(np.float32)).mean()
-    # Measured ~55 grey levels (dusk, lane offset); the same place one frame apart differs by ~10.
-    assert diff > 35
+    # Measured 73 grey levels (dusk, lane offset, noise); query mean brightness 0.45 x.
+    assert diff > 45
     assert qry.frames.mean() < 0.8 * ref.frames.mean()  # darker
 
 
