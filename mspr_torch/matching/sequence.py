@@ -2,13 +2,16 @@
 
 ``sequence_cost(dist, S)[q, p] = sum_{t<S} dist[q + t, p + t]`` is the cost of
 matching the query window starting at frame q with the reference window starting
-at frame p. It is computed in O(Q R) whatever S: the matrix is sheared so that
-diagonals become columns, summed cumulatively, differenced S rows apart and
-sheared back. Rows are processed in chunks of ``chunk_rows`` output rows, which
+at frame p. It is computed in O(Q R) whatever S from prefix sums along the
+diagonals, differenced S rows apart: on CPU by one vectorised in-place add per row
+(``c[i, j] = x[i, j] + c[i-1, j-1]``), on other devices by shearing the matrix so
+that diagonals become columns and calling ``cumsum`` (few kernel launches). Rows are processed in chunks of ``chunk_rows`` output rows, which
 (i) bounds memory and (ii) bounds the float32 rounding of the cumulative sums:
-a prefix never runs over more than ``chunk_rows + S - 1`` frames, so the absolute
-error stays below about ``(chunk_rows + S) * eps * max|dist|`` on any route length
-(a single prefix over a 10,000-frame route would lose ~10,000x more).
+a prefix never runs over more than ``chunk_rows + S - 1`` frames, and it sums
+``dist - mean(chunk)`` (the mean is added back as ``S * mean``), so the absolute
+error stays below about ``(chunk_rows + S) * eps * max|dist - mean|`` plus the
+rounding of ``S * mean`` on any route length (a single prefix over a 10,000-frame
+route would lose orders of magnitude more).
 
 :func:`sequence_cost_speeds` sums along lines of other slopes (SeqSLAM-style
 velocities) for traverses driven at different speeds.
@@ -42,6 +45,23 @@ def _check_dist(dist: torch.Tensor, length: int) -> None:
 def _acc_dtype(dtype: torch.dtype) -> torch.dtype:
     # Half precision cannot hold prefix sums; accumulate in float32 and cast back.
     return torch.float32 if dtype in (torch.float16, torch.bfloat16) else dtype
+
+
+def _diagonal_window_sums_rows(x: torch.Tensor, length: int) -> torch.Tensor:
+    """Same as :func:`_diagonal_window_sums`, by in-place diagonal prefix sums row by row.
+
+    ``c[i, j] = x[i, j] + c[i - 1, j - 1]`` as one vectorised add per row (on CPU this
+    streams each row once and beats the sheared ``cumsum``); overwrites ``x``.
+    """
+    n = x.shape[1]
+    b = n - length + 1
+    r_out = x.shape[2] - length + 1
+    for i in range(1, n):
+        x[:, i, 1:] += x[:, i - 1, :-1]
+    out = x[:, length - 1 :, length - 1 : length - 1 + r_out].clone()  # [N, b, R-S+1]
+    if b > 1 and r_out > 1:
+        out[:, 1:, 1:] -= x[:, : b - 1, : r_out - 1]
+    return out
 
 
 def _diagonal_window_sums(x: torch.Tensor, length: int) -> torch.Tensor:
@@ -98,7 +118,14 @@ def sequence_cost(
     for q0 in range(0, q_out, chunk_rows):
         b = min(chunk_rows, q_out - q0)
         rows = x[:, q0 : q0 + b + length - 1].to(acc)
-        out[:, q0 : q0 + b] = _diagonal_window_sums(rows, length).to(dist.dtype)
+        # Prefix sums of (d - mean) stay small: rounding no longer grows with the offset.
+        mu = rows.mean(dim=(1, 2), keepdim=True)  # [N, 1, 1]
+        rows = rows - mu  # a fresh tensor, overwritten by the in-place prefix sums
+        if dist.device.type == "cpu":
+            sums = _diagonal_window_sums_rows(rows, length)
+        else:
+            sums = _diagonal_window_sums(rows, length)
+        out[:, q0 : q0 + b] = (sums + length * mu).to(dist.dtype)
     return out.reshape(*lead, q_out, r_out)
 
 

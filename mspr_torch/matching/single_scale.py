@@ -246,26 +246,27 @@ class SequenceMatcher(nn.Module):
             choice: (k, P) long, ``head * V + speed_index`` of the best.
         """
         size = scale.size
-        k = starts.numel()
         w0, w1 = int(starts[0]), int(starts[-1])
+        rows = starts - w0
+        every = rows.numel() == w1 - w0 + 1  # stride 1: all rows, no selection copy
         if self.speeds is not None:
             # Lines are defined on absolute query frames: use contiguous rows.
             dist = self.distance_rows(scale, slice(w0, w1 + size))  # [M, n, R]
             seq = sequence_cost_speeds(
                 dist, size, self.speeds, first_row=w0, chunk_rows=max(w1 - w0 + 1, 1)
             )  # [M, V, n - S + 1, R]
-            seq = seq[:, :, starts - w0]  # [M, V, k, R]
-            seq = seq.permute(2, 0, 1, 3)  # [k, M, V, R]
+            seq = seq.flatten(0, 1)  # [M*V, n - S + 1, R]
         else:
             # Windows of a chunk span (k - 1) stride + S <= k S rows (stride <= S), so
             # contiguous rows are never more work than per-window blocks.
             dist = self.distance_rows(scale, slice(w0, w1 + size))  # [M, n, R]
             seq = sequence_cost(dist, size, chunk_rows=max(w1 - w0 + 1, 1))  # [M, n-S+1, P]
-            seq = seq[:, starts - w0].permute(1, 0, 2).unsqueeze(2)  # [k, M, 1, P]
+        del dist
+        if not every:
+            seq = seq[:, rows]  # [M*V, k, P]
         if normalise_windows:
             seq = _zscore_finite(seq)
-        flat = seq.reshape(k, -1, seq.shape[-1])  # [k, M*V, P]
-        cost, choice = flat.min(dim=1)
+        cost, choice = seq.min(dim=0)  # best head (and speed): [k, P]
         return cost, choice
 
     def windows_per_chunk(self) -> int:
