@@ -63,7 +63,10 @@ def seqslam_preprocess(
     ``127 + round((p - mean(p)) / std(p))`` (sample std), stored as uint8, i.e.
     rounded to integers and clipped to [0, 255].
 
-    Two documented departures from the MATLAB code:
+    :class:`~mspr_torch.features.pixels.PixelsBackbone` with ``patch_size=8`` is the
+    unquantised variant (float z-scores, resized before the grayscale conversion);
+    this function keeps OpenSeqSLAM's integer levels so that the baseline is the
+    published one. Two documented departures from the MATLAB code:
 
     * resizing uses OpenCV's ``INTER_AREA``: MATLAB's ``imresize(..., 'lanczos3')``
       antialiases when it shrinks (its kernel is widened by the scale factor),
@@ -251,8 +254,9 @@ class TrajectorySearch:
     """Result of :func:`trajectory_search`, one row per query frame.
 
     Attributes:
-        index: (Q,) long, reference frame matched to each query frame (OpenSeqSLAM:
-            best start + ds/2); -1 where the query frame has no full window or no
+        index: (Q,) long, reference frame matched to each query frame (``"centered"``:
+            best start + ds/2, as OpenSeqSLAM; ``"end"``: the last frame of the best
+            trajectory); -1 where the query frame has no full window or no
             trajectory stays inside the reference route.
         score: (Q,) best trajectory score (sum of enhanced differences along it); +inf
             where no answer.

@@ -183,6 +183,7 @@ def test_match_features_recovers_synthetic_route(window, confidence):
     assert torch.equal(m.index[valid], torch.arange(60)[valid] + 10)
     assert m.ranked.shape == (60, 3) and torch.equal(m.ranked[:, 0], m.index)
     res = seq.search(query, ref)
+    assert (res.velocity[valid] == 1.0).all() and res.velocity[~valid].isnan().all()
     expected = res.uniqueness if confidence == "uniqueness" else res.score
     assert torch.equal(m.cost, expected)
     if confidence == "uniqueness":
