@@ -221,9 +221,16 @@ def _publish_checkpoint(out: Path) -> None:
     tmp.replace(out / CHECKPOINT_NAME)
 
 
-def _merge_saved(cfg: DictConfig, saved: DictConfig, ckpt_path: Path) -> DictConfig:
-    """Take features/scales/heads from the checkpoint; refuse explicit overrides that differ."""
-    overridden = _overridden_groups()
+def _merge_saved(
+    cfg: DictConfig, saved: DictConfig, ckpt_path: Path, overridden: set[str] | None = None
+) -> DictConfig:
+    """Take features/scales/heads from the checkpoint; refuse explicit overrides that differ.
+
+    Args:
+        cfg: this run's config. saved: the checkpoint's. ckpt_path: for messages.
+        overridden: config groups set on the command line (default: Hydra's overrides).
+    """
+    overridden = _overridden_groups() if overridden is None else overridden
     merged = cfg.copy()
     OmegaConf.set_struct(merged, False)
     for group in ("features", "scales", "heads"):

@@ -1,0 +1,76 @@
+"""End to end: train.py and eval.py on the demo route and on GardensPoint (fast settings)."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+
+import mspr_torch.run as run
+from mspr_torch.paths import PROJECT_ROOT
+from tests.helpers import FAST, compose_config
+
+REQUIRED_METHOD_KEYS = {"recall_at_100p", "auc", "ap", "recall_at_1", "n_queries", "n_with_ground_truth"}
+DEMO = ["dataset.n_frames=300"]
+PLOTS = ("pr_curves.png", "matches_multi_scale.png", "cost_matrix.png", "multi_scale.png",
+         "error_recall.png")
+
+
+def _metrics(run_dir):
+    return json.loads((run_dir / "metrics.json").read_text())
+
+
+@pytest.fixture(scope="module")
+def demo_run(tmp_path_factory):
+    """One CLI training run on a shortened demo route, as a user types it."""
+    out = tmp_path_factory.mktemp("demo")
+    cmd = [sys.executable, "train.py", *FAST, *DEMO, f"paths.output_dir={out}",
+           f"paths.cache_dir={out / 'cache'}"]
+    env = {**os.environ, "MPLBACKEND": "Agg"}
+    proc = subprocess.run(cmd, cwd=PROJECT_ROOT, capture_output=True, text=True, env=env, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return out, proc.stdout
+
+
+def test_demo_run_exports_the_contract(demo_run):
+    out, stdout = demo_run
+    m = _metrics(out)
+    assert set(m["dataset"]) >= {"name", "reference", "query", "n_reference", "n_query", "tolerance"}
+    assert m["dataset"]["n_reference"] == 300
+    for method in ("multi_scale", "single_scale", "nearest_neighbour", "single_scale_best", "seqslam"):
+        assert REQUIRED_METHOD_KEYS <= set(m["methods"][method]), method
+    assert m["methods"]["single_scale_best"]["window_length"] in (6, 12, 24, 48, 96)
+    for name in PLOTS:
+        assert (out / "plots" / name).stat().st_size > 10_000, name
+    header = (out / "pr_curves.csv").read_text().splitlines()[0]
+    assert header == "method,threshold,precision,recall"
+    assert (out / "matches.csv").read_text().splitlines()[0] == "method,query,reference,cost,correct"
+    assert (out / "heads.ckpt").is_file()
+    assert "multi_scale" in stdout and "R@100P" in stdout
+
+
+def test_eval_reproduces_train_metrics(demo_run, tmp_path):
+    out, _ = demo_run
+    cmd = [sys.executable, "eval.py", f"checkpoint={out}", *DEMO, f"paths.output_dir={tmp_path}",
+           f"paths.cache_dir={out / 'cache'}", "eval.plots=false"]
+    proc = subprocess.run(cmd, cwd=PROJECT_ROOT, capture_output=True, text=True, timeout=600,
+                          env={**os.environ, "MPLBACKEND": "Agg"})
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    trained, evaluated = _metrics(out)["methods"], _metrics(tmp_path)["methods"]
+    assert set(trained) == set(evaluated)
+    for method in trained:
+        for key in REQUIRED_METHOD_KEYS:
+            assert evaluated[method][key] == pytest.approx(trained[method][key], abs=1e-9), (method, key)
+
+
+def test_eval_refuses_other_scale_set(tmp_path):
+    saved = compose_config("train", [], tmp_path)
+    asked = compose_config("eval", ["checkpoint=unused", "scales=paper"], tmp_path)
+    with pytest.raises(ValueError, match=r"scales=\[6, 12, 24, 48, 96\] frames.*scales="):
+        run._merge_saved(asked, saved, tmp_path / "heads.ckpt", overridden={"scales"})
+    # Without an explicit override the checkpoint's scales are used.
+    merged = run._merge_saved(asked, saved, tmp_path / "heads.ckpt", overridden=set())
+    assert merged.scales == saved.scales
