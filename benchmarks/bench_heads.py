@@ -1,0 +1,103 @@
+"""Benchmark: train 24 LMNN heads (6 scales x 4 offsets) to early stop with train_heads.
+
+Features are random but structured like a traverse: a smooth random walk in
+feature space plus per-frame noise, so neighbouring frames are similar and place
+fields are separable only partly, as in real routes.
+
+    python benchmarks/bench_heads.py                 # 9,600 frames x 300-d, to early stop
+    python benchmarks/bench_heads.py --quick         # CI: 960 frames x 64-d, 3 epochs
+    python benchmarks/bench_heads.py --device cuda
+
+Prints time per epoch, epochs run, total time, peak memory (CPU: peak RSS and
+tracemalloc peak of Python allocations; CUDA: torch.cuda.max_memory_allocated) and
+the held-out accuracy before and after training.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import resource
+import sys
+import tempfile
+import time
+import tracemalloc
+from pathlib import Path
+
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from mspr_torch.heads import HeadBank, LMNNLoss  # noqa: E402
+from mspr_torch.scales import build_tilings, make_scales  # noqa: E402
+from mspr_torch.training import knn_accuracy, split_reference, train_heads  # noqa: E402
+
+
+def walk_features(n: int, p: int, seed: int = 0, step: float = 0.3, noise: float = 0.5) -> torch.Tensor:
+    """(n, p) smooth random walk plus per-frame noise."""
+    g = torch.Generator().manual_seed(seed)
+    walk = torch.cumsum(step * torch.randn(n, p, generator=g), 0)
+    return walk + noise * torch.randn(n, p, generator=g)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--quick", action="store_true", help="small problem, 3 epochs (CI)")
+    ap.add_argument("--device", default="cpu", help="cpu | cuda")
+    ap.add_argument("--frames", type=int, default=None)
+    ap.add_argument("--dim", type=int, default=None)
+    ap.add_argument("--max-epochs", type=int, default=None)
+    ap.add_argument("--batch-size", type=int, default=2048)
+    ap.add_argument("--patience", type=int, default=3)
+    ap.add_argument("--lr", type=float, default=1e-2)
+    args = ap.parse_args()
+    logging.basicConfig(level=logging.WARNING)
+
+    n = args.frames or (960 if args.quick else 9600)
+    p = args.dim or (64 if args.quick else 300)
+    max_epochs = args.max_epochs or (3 if args.quick else 100)
+    device = torch.device(args.device)
+    scales = make_scales(6, 2.0, 6, offsets=4)  # 6 .. 192 frames, 24 heads
+    tilings = build_tilings(scales, n_frames=n)
+    x = walk_features(n, p).to(device)
+    x = x / (x[1:] - x[:-1]).pow(2).sum(1).mean().sqrt()  # mean adjacent-frame sq. distance = 1
+
+    tr, va = split_reference(n, 5)
+    labels = torch.stack([t.labels for t in tilings]).to(device)
+
+    def heldout(bank: HeadBank) -> float:
+        with torch.no_grad():
+            return knn_accuracy(bank.embed(x[va]), bank.embed(x[tr]), labels[:, va], labels[:, tr]).mean().item()
+
+    acc0 = heldout(HeadBank(scales, p).to(device))
+    if device.type == "cuda":
+        torch.cuda.reset_peak_memory_stats(device)
+    tracemalloc.start()
+    t0 = time.perf_counter()
+    with tempfile.TemporaryDirectory() as out:
+        bank = train_heads(
+            x, tilings, output_dir=out, loss=LMNNLoss(k_targets=3), lr=args.lr,
+            batch_size=args.batch_size, patience=args.patience, resume=False,
+            trainer={"accelerator": "gpu" if device.type == "cuda" else "cpu",
+                     "max_epochs": max_epochs, "enable_progress_bar": False,
+                     "enable_model_summary": False},
+        )
+        import json
+
+        done = json.loads((Path(out) / "heads_done.json").read_text())
+    total = time.perf_counter() - t0
+    _, py_peak = tracemalloc.get_traced_memory()
+    tracemalloc.stop()
+    epochs = done["epochs"]
+    print(f"problem: {n} frames x {p}-d, {bank.n_heads} heads, batch {args.batch_size}, device {device}")
+    print(f"epochs: {epochs} (early stopped: {done['early_stopped']}), steps: {done['global_step']}")
+    print(f"total: {total:.1f} s, per epoch: {total / max(1, epochs):.2f} s")
+    print(f"held-out 1-NN place-field accuracy: euclidean {acc0:.4f} -> trained {heldout(bank):.4f}")
+    rss_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    print(f"peak memory: RSS {rss_mb:.0f} MiB, tracemalloc (Python objects) {py_peak / 2**20:.1f} MiB")
+    if device.type == "cuda":
+        print(f"peak CUDA memory: {torch.cuda.max_memory_allocated(device) / 2**20:.0f} MiB")
+
+
+if __name__ == "__main__":
+    main()
