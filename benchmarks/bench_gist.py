@@ -5,7 +5,8 @@
     python benchmarks/bench_gist.py --device cuda --dtype float64
 
 Times ``forward`` only (the frames are already resized, as after ``prepare``), after one
-warm-up batch; reports the best and the median of the repeats.
+warm-up batch; reports the best and the median of the repeats (wall clock), and images per
+CPU-second of this process, which is less sensitive to other load on a shared machine.
 """
 
 from __future__ import annotations
@@ -49,20 +50,26 @@ def main() -> None:
     with torch.inference_mode():
         gist(images)  # warm-up: FFT plans, allocator
         sync()
-        rates = []
+        rates, cpu_rates = [], []
         for _ in range(args.repeats):
-            start = time.perf_counter()
+            start, cpu_start = time.perf_counter(), time.process_time()
             for _ in range(n_batches):
                 gist(images)
             sync()
-            rates.append(n_batches * args.batch_size / (time.perf_counter() - start))
+            n = n_batches * args.batch_size
+            rates.append(n / (time.perf_counter() - start))
+            cpu_rates.append(n / max(time.process_time() - cpu_start, 1e-9))
 
     name = torch.cuda.get_device_name(device) if device.type == "cuda" else platform.processor()
     print(f"device: {device} ({name or platform.machine()}), dtype {args.dtype}")
-    print(f"torch {torch.__version__}, threads {torch.get_num_threads()}, cores {os.cpu_count()}")
+    load = ", load average %.1f" % os.getloadavg()[0] if hasattr(os, "getloadavg") else ""
+    threads = torch.get_num_threads()
+    print(f"torch {torch.__version__}, threads {threads}, cores {os.cpu_count()}{load}")
     print(f"size {args.size[0]}x{args.size[1]}, batch {args.batch_size}, "
           f"{n_batches * args.batch_size} images x {args.repeats} repeats")
     print(f"images/s: best {max(rates):.0f}, median {statistics.median(rates):.0f}")
+    # CPU seconds of this process (all threads): less sensitive to other load on the machine
+    print(f"images per CPU-second: best {max(cpu_rates):.0f}")
 
 
 if __name__ == "__main__":

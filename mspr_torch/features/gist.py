@@ -59,8 +59,6 @@ notes below are the steps of ``LMgist`` and the quirks we keep on purpose.
    fft2``, for each filter ``|ifft2(F G_k)|`` cropped back to H x W, then the mean
    over blocks with row edges ``fix(linspace(0, H, nb + 1))`` and column edges
    ``fix(linspace(0, W, nb + 1))`` (truncated toward zero when not divisible).
-   The inverse FFT is done as two 1-D passes, the second only over the columns
-   kept by the crop (same numbers, less work).
 8. **Value order** of the ``D = sum(orientations) * nb^2`` outputs: filter-major,
    filter ``k = sum(o_0..o_{s-1}) + j`` (``8 s + j`` by default); inside a filter
    the ``nb^2`` block means in MATLAB column-major order, row block fastest:
@@ -68,7 +66,7 @@ notes below are the steps of ``LMgist`` and the quirks we keep on purpose.
    ``gist.reshape(B, 4, 8, 4, 4)`` has axes ``[image, scale, orientation,
    col_block, row_block]``. No final normalisation (no L2, no PCA).
 9. **Precision.** ``LMgist`` runs in single precision; float32 inputs run the
-   whole pipeline in float32 (matches the canonical output to ~1e-6), float64
+   whole pipeline in float32 (matches the canonical output to < 1e-6), float64
    inputs run it in float64 (matches the all-double reference to ~1e-15). The
    fixed filters are float64 buffers, cast to the input dtype in ``forward``
    (calling ``.float()`` on the module rounds them, after which float64 inputs
@@ -202,11 +200,33 @@ def prefilter_kernel(side: int, fc: float = 4.0) -> torch.Tensor:
         fc: cut-off; the kernel is 0.5 at radius fc (frequency indices of the square).
 
     Returns:
-        (n, n) real kernel, DC at [0, 0].
+        (n, n) real transfer function ``exp(-(fx^2 + fy^2) / s1^2)``, DC at [0, 0].
     """
     s1 = fc / math.sqrt(math.log(2))
     f = _matlab_fft_grid(side)
     return torch.exp(-(f[None, :] ** 2 + f[:, None] ** 2) / s1**2)  # (n, n)
+
+
+def prefilter_circulant(side: int, fc: float = 4.0) -> torch.Tensor:
+    """The prefilter low-pass as a circulant matrix (float64): ``C @ X @ C.T`` equals
+    ``real(ifft2(fft2(X) * prefilter_kernel(side, fc)))`` for any (n, n) X.
+
+    The Gaussian transfer function is separable, ``g(fx) g(fy)``, so the 2-D circular
+    filter is the 1-D one along rows then columns; ``C[i, j] = c[(i - j) mod n]`` with
+    ``c = real(ifft(g))``. Two small matmuls beat FFTs on the awkward square sizes
+    (74 = 2 x 37 for 48 x 64).
+
+    Args:
+        side: even side n of the padded square.
+        fc: cut-off, as :func:`prefilter_kernel`.
+
+    Returns:
+        (n, n) symmetric matrix.
+    """
+    s1 = fc / math.sqrt(math.log(2))
+    taps = torch.fft.ifft(torch.exp(-_matlab_fft_grid(side) ** 2 / s1**2)).real  # (n,)
+    idx = torch.arange(side)
+    return taps[(idx[:, None] - idx[None, :]).remainder(side)]  # (n, n)
 
 
 def stretch(images: torch.Tensor, *, constant_image: str = "zeros") -> torch.Tensor:
@@ -230,18 +250,17 @@ def stretch(images: torch.Tensor, *, constant_image: str = "zeros") -> torch.Ten
 
 
 def _prefilter(
-    images: torch.Tensor, kernel: torch.Tensor, rows: torch.Tensor, cols: torch.Tensor
+    images: torch.Tensor, circulant: torch.Tensor, rows: torch.Tensor, cols: torch.Tensor
 ) -> torch.Tensor:
-    """Prefilter with precomputed kernel (n, n) and square-padding indices (n,), (n,)."""
+    """Prefilter with the (n, n) low-pass circulant and square-padding indices (n,), (n,)."""
     _, h, w = images.shape
-    n = kernel.shape[-1]
+    p = _PREFILTER_PAD
     x = torch.log(images + 1)
     x = x[:, rows[:, None], cols[None, :]]  # (B, H, W) -> (B, n, n)
-    half = kernel[:, : n // 2 + 1]  # kernel is even, so the half spectrum suffices
-    out = x - torch.fft.irfft2(torch.fft.rfft2(x) * half, s=(n, n))
-    local_std = torch.sqrt(torch.fft.irfft2(torch.fft.rfft2(out * out) * half, s=(n, n)).abs())
-    out = out / (0.2 + local_std)
-    return out[:, _PREFILTER_PAD : _PREFILTER_PAD + h, _PREFILTER_PAD : _PREFILTER_PAD + w]
+    out = x - circulant @ x @ circulant.mT  # whitening
+    # local contrast: the low-pass of out^2 is only needed on the crop
+    local = circulant[p : p + h] @ (out * out) @ circulant[p : p + w].mT  # (B, H, W)
+    return out[:, p : p + h, p : p + w] / (0.2 + torch.sqrt(local.abs()))
 
 
 def _square_indices(height: int, width: int, device: torch.device | None) -> tuple:
@@ -268,9 +287,9 @@ def prefilter(images: torch.Tensor, fc: float = 4.0) -> torch.Tensor:
     """
     _check_gray(images)
     _, h, w = images.shape
-    kernel = prefilter_kernel(_prefilter_side(h, w), fc).to(images)
+    circulant = prefilter_circulant(_prefilter_side(h, w), fc).to(images)
     rows, cols = _square_indices(h, w, images.device)
-    return _prefilter(images, kernel, rows, cols)
+    return _prefilter(images, circulant, rows, cols)
 
 
 def _gabor_energy(
@@ -281,7 +300,6 @@ def _gabor_energy(
     pool_rows: torch.Tensor,
     pool_cols: torch.Tensor,
     boundary_extension: int,
-    chunk_elements: int,
 ) -> torch.Tensor:
     """Gabor stage with precomputed pieces; returns (B, K, nb_rows, nb_cols) block means."""
     b, h, w = images.shape
@@ -290,12 +308,12 @@ def _gabor_energy(
     padded = images[:, rows[:, None], cols[None, :]]  # (B, H, W) -> (B, Hp, Wp)
     spectrum = torch.fft.fft2(padded)  # (B, Hp, Wp) complex
     out = images.new_empty(b, k, pool_rows.shape[0], pool_cols.shape[0])
-    step = max(1, chunk_elements // (k * hp * wp))
+    # images per step: bounds the (b', K, Hp, Wp) complex intermediates
+    step = max(1, _chunk_elements(images.device) // (k * hp * wp))
     for start in range(0, b, step):
-        z = spectrum[start : start + step, None] * bank  # (b', K, Hp, Wp)
-        z = torch.fft.ifft(z, dim=-1)[..., be : be + w]  # (b', K, Hp, W): crop columns
-        z = torch.fft.ifft(z, dim=-2)[..., be : be + h, :]  # (b', K, H, W): crop rows
-        out[start : start + step] = pool_rows @ z.abs() @ pool_cols.T  # (b', K, nbr, nbc)
+        z = torch.fft.ifft2(spectrum[start : start + step, None] * bank)  # (b', K, Hp, Wp)
+        z = z[..., be : be + h, be : be + w].abs()  # (b', K, H, W)
+        out[start : start + step] = pool_rows @ z @ pool_cols.T  # (b', K, nb, nb)
     return out
 
 
@@ -334,12 +352,13 @@ def gist_gabor(
         _mean_matrix(h, number_blocks, images.dtype).to(dev),
         _mean_matrix(w, number_blocks, images.dtype).to(dev),
         be,
-        _CHUNK_ELEMENTS,
     )
     return energy.transpose(-1, -2).flatten(1)  # (B, K, row, col) -> (B, K, col, row) -> (B, D)
 
 
-_CHUNK_ELEMENTS = 1 << 21  # complex values per Gabor chunk (16 MiB in complex64)
+def _chunk_elements(device: torch.device) -> int:
+    """Complex values per Gabor chunk: 2^22 on CPU (32 MiB in complex64), 2^25 on accelerators."""
+    return 1 << 22 if device.type == "cpu" else 1 << 25
 
 
 def resize_crop(
@@ -384,10 +403,15 @@ def resize_crop(
     return np.ascontiguousarray(resized[top : top + h, left : left + w])
 
 
+_DTYPES = (torch.float32, torch.float64)
+
+
 def _check_gray(images: torch.Tensor) -> None:
-    if not isinstance(images, torch.Tensor) or images.ndim != 3 or not images.is_floating_point():
+    if not isinstance(images, torch.Tensor) or images.ndim != 3:
         shape = tuple(images.shape) if isinstance(images, torch.Tensor) else type(images).__name__
-        raise ValueError(f"images must be a float (B, H, W) tensor, got {shape}")
+        raise ValueError(f"images must be a (B, H, W) tensor, got {shape}")
+    if images.dtype not in _DTYPES:
+        raise ValueError(f"images must be float32 or float64, got dtype {images.dtype}")
 
 
 def _check_choice(name: str, value: str, choices: tuple[str, ...]) -> None:
@@ -471,8 +495,10 @@ class Gist(Backbone):
         h, w = size
         be = self.boundary_extension
         self.register_buffer("gabor", create_gabor(orients, (h + 2 * be, w + 2 * be)))
+        side = _prefilter_side(h, w)
+        self.register_buffer("prefilter_gaussian", prefilter_kernel(side, self.fc_prefilt))
         self.register_buffer(
-            "prefilter_gaussian", prefilter_kernel(_prefilter_side(h, w), self.fc_prefilt)
+            "_prefilter_circulant", prefilter_circulant(side, self.fc_prefilt), persistent=False
         )
         rows, cols = _square_indices(h, w, None)
         self.register_buffer("_square_rows", rows, persistent=False)
@@ -511,8 +537,8 @@ class Gist(Backbone):
         if not is_4d or images.shape[1] not in (1, 3):
             shape = tuple(images.shape) if isinstance(images, torch.Tensor) else type(images)
             raise ValueError(f"images must be (B, C, H, W) with C in (1, 3), got {shape}")
-        if not images.is_floating_point():
-            raise ValueError(f"images must be float in [0, 1], got dtype {images.dtype}")
+        if images.dtype not in _DTYPES:
+            raise ValueError(f"images must be float32 or float64 in [0, 1], got {images.dtype}")
         if self.gray == "mean":
             gray = images.mean(dim=1)  # (B, C, H, W) -> (B, H, W)
         else:
@@ -538,7 +564,7 @@ class Gist(Backbone):
                 f"got {tuple(images.shape)}"
             )
         x = stretch(images, constant_image=self.constant_image)
-        x = _prefilter(x, self.prefilter_gaussian.to(x), self._square_rows, self._square_cols)
+        x = _prefilter(x, self._prefilter_circulant.to(x), self._square_rows, self._square_cols)
         energy = _gabor_energy(
             x,
             self.gabor.to(x),
@@ -547,7 +573,6 @@ class Gist(Backbone):
             self._pool_rows.to(x),
             self._pool_cols.to(x),
             self.boundary_extension,
-            _CHUNK_ELEMENTS,
         )
         return energy.transpose(-1, -2).flatten(1)  # (B, K, row, col) -> (B, K, col, row) -> (B, D)
 

@@ -11,12 +11,16 @@ import numpy as np
 import pytest
 import torch
 
+from mspr_torch.features import gist as gist_module
 from mspr_torch.features.base import rgb_to_gray
 from mspr_torch.features.gist import (
     Gist,
     block_edges,
     create_gabor,
+    gist_gabor,
     prefilter,
+    prefilter_circulant,
+    prefilter_kernel,
     resize_crop,
     stretch,
     symmetric_indices,
@@ -46,6 +50,11 @@ def ref() -> dict[str, np.ndarray]:
     labels = json.loads((REF_DIR / "labels.json").read_text())["inputs_48x64"]
     assert labels[CONSTANT_ROW] == "const128"
     return arrays
+
+
+@pytest.fixture(scope="module")
+def gist() -> Gist:
+    return Gist()
 
 
 @pytest.fixture(scope="module")
@@ -79,10 +88,10 @@ def test_gist_equals_lmgist(ref, gist_nan, dtype, key, atol):
 @pytest.mark.parametrize(
     ("dtype", "key", "atol"), [(torch.float32, "gist", 1e-5), (torch.float64, "gist_double", 1e-10)]
 )
-def test_forward_rgb_in_unit_range_equals_lmgist(ref, dtype, key, atol):
+def test_forward_rgb_in_unit_range_equals_lmgist(ref, gist, dtype, key, atol):
     # (B, 3, H, W) in [0, 1]: equal channels, so any gray conversion gives the reference input.
     images = torch.from_numpy(ref["inputs"] / 255).to(dtype)[:, None].expand(-1, 3, -1, -1)
-    out = Gist()(images)
+    out = gist(images)
     keep = [i for i in range(12) if i != CONSTANT_ROW]
     _close(out[keep], ref[key][keep], atol)
     assert torch.equal(out[CONSTANT_ROW], torch.zeros(512, dtype=dtype))
@@ -104,6 +113,14 @@ def test_prefilter_equals_reference(ref, dtype, key, atol):
     out = prefilter(stretched, 4.0)
     assert out.dtype == dtype
     _close(out, ref[key], atol)
+
+
+def test_functional_pipeline_equals_backbone(ref, gist_nan):
+    inputs = torch.from_numpy(ref["inputs"])
+    bank = create_gabor((8, 8, 8, 8), (112, 128))
+    staged = gist_gabor(prefilter(stretch(inputs, constant_image="nan")), bank)
+    expected = gist_nan.forward_gray(inputs)
+    torch.testing.assert_close(staged, expected, rtol=0, atol=1e-14, equal_nan=True)
 
 
 def test_gabor_bank_equals_reference(ref, gist_nan):
@@ -137,18 +154,18 @@ def _grating(theta_deg: float, freq: float, size=(48, 64)) -> torch.Tensor:
         (135, 1 / 12, 2, 2),
     ],
 )
-def test_grating_excites_expected_channel(theta_deg, freq, scale, orientation):
-    out = Gist().forward_gray(_grating(theta_deg, freq)[None])  # (1, 512)
+def test_grating_excites_expected_channel(gist, theta_deg, freq, scale, orientation):
+    out = gist.forward_gray(_grating(theta_deg, freq)[None])  # (1, 512)
     energy = out.reshape(4, 8, 16).sum(-1)  # (scale, orientation)
     s, j = divmod(int(energy.argmax()), 8)
     assert (s, j) == (scale, orientation)
 
 
-def test_value_order_is_filter_then_column_major_blocks():
+def test_value_order_is_filter_then_column_major_blocks(gist):
     rng = np.random.default_rng(1)
     image = torch.full((48, 64), 100.0, dtype=torch.float64)
     image[0:12, 48:64] = torch.from_numpy(rng.uniform(0, 255, (12, 16)))  # row block 0, col block 3
-    out = Gist().forward_gray(image[None])[0]
+    out = gist.forward_gray(image[None])[0]
     blocks = out.reshape(32, 4, 4)  # (filter, col_block, row_block)
     col, row = divmod(int(blocks.sum(0).argmax()), 4)
     assert (row, col) == (0, 3)
@@ -156,52 +173,59 @@ def test_value_order_is_filter_then_column_major_blocks():
     assert int(out.reshape(32, 16).sum(0).argmax()) == 4 * 3 + 0
 
 
-def test_output_size_and_custom_configuration():
-    gist = Gist()
+def test_output_size_and_custom_configuration(gist):
     assert gist.out_dim == 512 and gist.input_size == (48, 64)
-    assert Gist()(torch.rand(2, 3, 48, 64)).shape == (2, 512)
+    assert gist(torch.rand(2, 3, 48, 64)).shape == (2, 512)
     small = Gist(image_size=(128, 40), orientations_per_scale=(4, 6), number_blocks=2)
     assert small.out_dim == 10 * 4 and small.gabor.shape == (10, 192, 104)
     out = small(torch.rand(3, 1, 128, 40, dtype=torch.float64))
     assert out.shape == (3, 40) and out.dtype == torch.float64 and torch.isfinite(out).all()
 
 
-def test_batched_equals_one_by_one():
-    gist = Gist()
-    images = torch.rand(6, 3, 48, 64)  # 6 > one internal chunk, so chunking is exercised
+def test_batched_equals_one_by_one(gist, monkeypatch):
+    images = torch.rand(6, 3, 48, 64)
+    # two images per internal Gabor chunk, so the chunk loop and its remainder run
+    monkeypatch.setattr(gist_module, "_chunk_elements", lambda device: 2 * 32 * 112 * 128)
     batched = gist(images)
     single = torch.cat([gist(images[i : i + 1]) for i in range(6)])
     torch.testing.assert_close(batched, single, rtol=0, atol=1e-6)
 
 
-@pytest.mark.parametrize("value", [0.0, 0.5, 1.0])
-def test_constant_image_rule(value):
-    images = torch.full((2, 3, 48, 64), value)
-    images[1] = torch.rand(3, 48, 64)
-    out = Gist()(images)
-    assert not torch.isnan(out).any()
-    assert torch.equal(out[0], torch.zeros(512)) and out[1].abs().sum() > 0
-    ref_rule = Gist(constant_image="nan")(images)
-    assert torch.isnan(ref_rule[0]).all() and torch.equal(ref_rule[1], out[1])
-    near = images[:1].clone()
-    near[0, :, 0, 0] += 1e-3  # not constant: stretched to [0, 255] like the reference
-    assert torch.isfinite(Gist()(near)).all() and Gist()(near).abs().sum() > 0
+def test_constant_image_rule(gist, gist_nan):
+    images = torch.rand(5, 3, 48, 64)
+    images[:3] = torch.tensor([0.0, 0.5, 1.0]).view(3, 1, 1, 1)  # constant images
+    images[4] = images[2]
+    images[4, :, 0, 0] -= 1e-3  # nearly constant: stretched to [0, 255] like the reference
+    out = gist(images)
+    assert torch.isfinite(out).all()
+    assert torch.equal(out[:3], torch.zeros(3, 512))
+    assert out[3].abs().sum() > 0 and out[4].abs().sum() > 0
+    ref_rule = gist_nan(images)
+    assert torch.isnan(ref_rule[:3]).all() and torch.equal(ref_rule[3:], out[3:])
 
 
-def test_stretch_removes_scale_and_offset():
+def test_stretch_removes_scale_and_offset(gist):
     gray = torch.rand(3, 48, 64, dtype=torch.float64)
-    gist = Gist()
     expected = gist.forward_gray(gray)
     torch.testing.assert_close(gist.forward_gray(255 * gray + 7), expected, rtol=0, atol=1e-12)
 
 
 @pytest.mark.parametrize("gray", ["mean", "bt601"])
-def test_gray_conversion(gray):
+def test_gray_conversion(gist, gray):
     images = torch.rand(2, 3, 48, 64, dtype=torch.float64)
-    gist = Gist(gray=gray)
+    chosen = Gist(gray=gray)
     lum = images.mean(1) if gray == "mean" else rgb_to_gray(images)[:, 0]
-    torch.testing.assert_close(gist(images), gist.forward_gray(255 * lum), rtol=0, atol=1e-12)
-    assert not torch.allclose(Gist(gray="mean")(images), Gist(gray="bt601")(images))
+    torch.testing.assert_close(chosen(images), chosen.forward_gray(255 * lum), rtol=0, atol=1e-12)
+    if gray == "bt601":
+        assert not torch.allclose(chosen(images), gist(images))  # gist: the "mean" default
+
+
+def test_prefilter_circulant_equals_fft_filter():
+    x = torch.rand(3, 74, 74, dtype=torch.float64)
+    circ = prefilter_circulant(74, 4.0)
+    via_fft = torch.fft.ifft2(torch.fft.fft2(x) * prefilter_kernel(74, 4.0)).real
+    torch.testing.assert_close(circ @ x @ circ.mT, via_fft, rtol=0, atol=1e-13)
+    assert prefilter_kernel(74, 4.0)[0, 4] == pytest.approx(0.5)  # 0.5 at radius fc
 
 
 def test_symmetric_indices_match_numpy_and_matlab():
@@ -217,8 +241,7 @@ def test_block_edges_truncate_like_fix_linspace():
     assert block_edges(10, 4) == [0, 2, 5, 7, 10]
 
 
-def test_prepare_is_resize_then_centre_crop():
-    gist = Gist()
+def test_prepare_is_resize_then_centre_crop(gist):
     wide = np.arange(48 * 128 * 3, dtype=np.uint32).reshape(48, 128, 3).astype(np.uint8)
     np.testing.assert_array_equal(gist.prepare(wide), wide[:, 32:96])  # scale 1: crop only
     tall = np.random.default_rng(0).integers(0, 256, (50, 64, 3), dtype=np.uint8)
@@ -234,7 +257,7 @@ def test_prepare_is_resize_then_centre_crop():
     assert resize_crop(frame[..., :1], (48, 64)).shape == (48, 64, 1)
 
 
-def test_invalid_arguments_raise():
+def test_invalid_arguments_raise(gist):
     with pytest.raises(ValueError, match="constant_image"):
         Gist(constant_image="ones")
     with pytest.raises(ValueError, match="gray"):
@@ -242,9 +265,11 @@ def test_invalid_arguments_raise():
     with pytest.raises(ValueError, match="image_size"):
         Gist(image_size=(3, 64))
     with pytest.raises(ValueError, match="images must be"):
-        Gist()(torch.rand(1, 3, 40, 64))
+        gist(torch.rand(1, 3, 40, 64))
     with pytest.raises(ValueError, match="images must be"):
-        Gist()(torch.rand(1, 2, 48, 64))
+        gist(torch.rand(1, 2, 48, 64))
+    with pytest.raises(ValueError, match="float32 or float64"):
+        gist(torch.rand(1, 3, 48, 64).half())
 
 
 # ----------------------------------------------------------------------------- device
