@@ -424,3 +424,65 @@ def _runs(values: np.ndarray) -> list[tuple[int, int]]:
     starts = np.concatenate([[values[0]], values[breaks + 1]])
     stops = np.concatenate([values[breaks], [values[-1]]])
     return list(zip(starts.tolist(), stops.tolist()))
+
+
+def plot_study(
+    lines: Mapping[str, tuple[Sequence[float], Sequence[float], Sequence[float], Sequence[float]]],
+    path: str | Path,
+    *,
+    ylabel: str,
+    title: str = "Parameter study",
+    xlabel: str = "number of scales",
+    baseline: tuple[float, float, float] | None = None,
+    baseline_label: str = "single scale",
+    dpi: int = DPI,
+) -> Path:
+    """A metric against a study parameter, one line per series, with interval error bars.
+
+    Args:
+        lines: per series label (e.g. ``"ratio 2^(1/4)"``) four equal-length sequences
+            ``(x, value, lo, hi)``: parameter values (e.g. numbers of scales), the
+            estimate and its interval; NaN values are left out.
+        path: destination PNG.
+        ylabel: metric name for the y axis.
+        title: figure title.
+        xlabel: parameter name for the x axis.
+        baseline: ``(value, lo, hi)`` of a reference drawn as a dashed line over a
+            shaded interval, or None.
+        baseline_label: its legend entry.
+        dpi: resolution.
+
+    Returns:
+        ``path``.
+    """
+    if not lines:
+        raise ValueError("lines is empty; nothing to plot")
+    fig = _figure((6.4, 4.8))
+    ax = fig.add_subplot()
+    n = len(lines)
+    for i, (label, series) in enumerate(lines.items()):
+        if len(series) != 4 or len({len(s) for s in series}) != 1:
+            raise ValueError(
+                f"lines[{label!r}] must be four equal-length sequences (x, value, lo, hi)"
+            )
+        x, y, lo, hi = (np.asarray(s, dtype=np.float64) for s in series)
+        keep = ~(np.isnan(x) | np.isnan(y))
+        if not keep.any():
+            continue
+        x, y, lo, hi = x[keep], y[keep], lo[keep], hi[keep]
+        lo, hi = np.where(np.isnan(lo), y, lo), np.where(np.isnan(hi), y, hi)
+        # small horizontal shifts so that the error bars of different series do not overlap
+        shift = (i - (n - 1) / 2) * 0.06
+        ax.errorbar(x + shift, y, yerr=np.stack([y - lo, hi - y]).clip(min=0), fmt="o-",
+                    color=_COLORS[i % len(_COLORS)], lw=1.4, ms=4, capsize=3, label=label)
+    if baseline is not None:
+        value, lo, hi = baseline
+        ax.axhline(value, color="k", ls="--", lw=1.0, label=baseline_label)
+        if math.isfinite(lo) and math.isfinite(hi):
+            ax.axhspan(lo, hi, color="k", alpha=0.08, lw=0)
+    ax.set(xlabel=xlabel, ylabel=ylabel, title=title)
+    ax.set_ylim(bottom=0)
+    ax.xaxis.get_major_locator().set_params(integer=True)
+    ax.grid(alpha=0.3)
+    ax.legend(loc="best", fontsize=8)
+    return _save(fig, path, dpi)
