@@ -42,7 +42,10 @@ notes below are the steps of ``LMgist`` and the quirks we keep on purpose.
    ``exp(-(fx^2 + fy^2) / s1^2)``, ``s1 = fc / sqrt(ln 2)``, on the integer
    frequency grid of that square: ``out = x - lowpass(x)``; divide by
    ``0.2 + sqrt(|lowpass(out^2)|)``; crop back to H x W. The one-sided square
-   padding therefore affects the result, as in the reference.
+   padding therefore affects the result, as in the reference. The Gaussian is
+   separable, so the low-pass is applied as ``C @ X @ C.T`` with an n x n
+   circulant ``C`` (:func:`prefilter_circulant`): the same linear map as the
+   FFT product, and faster on sizes such as 74 = 2 x 37.
 6. **Gabor bank** (``createGabor``) on the padded grid ``Hp x Wp = (H + 2b) x
    (W + 2b)``, ``b = boundary_extension`` (``LMgist`` forces 32). Filter
    ``k`` (scale ``s``, orientation ``j`` of ``o_s``): ``f0 = 0.3 / 1.85^s``,
@@ -54,11 +57,16 @@ notes below are the steps of ``LMgist`` and the quirks we keep on purpose.
    keep that too). The filters are **one-sided** (one lobe at ``t = -theta``, no
    Hermitian partner), so responses are complex and their modulus is an
    envelope. Scale 0 is the highest frequency (0.3, 0.162, 0.0877, 0.0474
-   cycles/pixel horizontally).
+   cycles/pixel horizontally). Orientation ``j`` answers a wave vector at angle
+   ``-theta_j`` (mod pi) in (column, row-downwards) coordinates: with 8
+   orientations, j = 0 vertical stripes (intensity varies along a row), j = 4
+   horizontal stripes, j = 6 a wave vector pointing down-right at 45 degrees.
 7. **Gabor stage**: pad the prefiltered image by ``b`` ('symmetric'), ``F =
    fft2``, for each filter ``|ifft2(F G_k)|`` cropped back to H x W, then the mean
    over blocks with row edges ``fix(linspace(0, H, nb + 1))`` and column edges
    ``fix(linspace(0, W, nb + 1))`` (truncated toward zero when not divisible).
+   One-sided filters rule out real FFTs here: each filter costs one complex
+   inverse 2-D FFT per image, done batched over chunks of images to bound memory.
 8. **Value order** of the ``D = sum(orientations) * nb^2`` outputs: filter-major,
    filter ``k = sum(o_0..o_{s-1}) + j`` (``8 s + j`` by default); inside a filter
    the ``nb^2`` block means in MATLAB column-major order, row block fastest:
