@@ -26,7 +26,6 @@ import platform
 import sys
 import time
 import warnings
-from pathlib import Path
 
 import numpy as np
 import torch
@@ -117,7 +116,11 @@ def main(argv: list[str] | None = None) -> None:
     n_time = min(16 if args.quick else 64, len(ref_files))
     decoded = [ref.image(i) for i in range(n_time)]
 
-    dev_name = torch.cuda.get_device_name(device) if device.type == "cuda" else platform.processor() or "cpu"
+    dev_name = (
+        torch.cuda.get_device_name(device)
+        if device.type == "cuda"
+        else platform.processor() or "cpu"
+    )
     print(
         f"# machine: {os.cpu_count()} cores, torch {torch.__version__} ({torch.get_num_threads()} threads), "
         f"device {device} [{dev_name}], python {platform.python_version()}"
@@ -134,14 +137,22 @@ def main(argv: list[str] | None = None) -> None:
         if args.only and name.split(" ")[0] not in args.only:
             continue
         fwd = time_forward(bb, decoded, batch_size, device, repeats)
-        kw = {"batch_size": batch_size, "device": device, "num_workers": args.workers, "progress": False}
+        kw = {
+            "batch_size": batch_size,
+            "device": device,
+            "num_workers": args.workers,
+            "progress": False,
+        }
         t0 = time.perf_counter()
         f_ref = extract_features(ref, bb, **kw)
         e2e = len(ref) / (time.perf_counter() - t0)
         f_query = extract_features(query, bb, **kw)
         r1, p = recall_at_1(f_ref, f_query, idx, idx)
         size = "x".join(str(v) for v in bb.input_size)
-        print(f"{name:34s} {size:>9s} {bb.out_dim:5d} {p:4d} {fwd:10.1f} {e2e:10.1f} {r1:6.3f}", flush=True)
+        print(
+            f"{name:34s} {size:>9s} {bb.out_dim:5d} {p:4d} {fwd:10.1f} {e2e:10.1f} {r1:6.3f}",
+            flush=True,
+        )
 
 
 if __name__ == "__main__":

@@ -46,12 +46,13 @@ class PCA(nn.Module):
         super().__init__()
         if n_components is not None and int(n_components) < 1:
             raise ValueError(f"n_components must be >= 1 or None, got {n_components}")
-        if n_components is None:
-            if variance_fraction is None or not 0.0 < float(variance_fraction) <= 1.0:
-                raise ValueError(
-                    f"variance_fraction must be in (0, 1] when n_components is None, "
-                    f"got {variance_fraction}"
-                )
+        if n_components is None and (
+            variance_fraction is None or not 0.0 < float(variance_fraction) <= 1.0
+        ):
+            raise ValueError(
+                f"variance_fraction must be in (0, 1] when n_components is None, "
+                f"got {variance_fraction}"
+            )
         self.n_components = None if n_components is None else int(n_components)
         self.variance_fraction = None if variance_fraction is None else float(variance_fraction)
         self.whiten = bool(whiten)
@@ -89,7 +90,7 @@ class PCA(nn.Module):
             raise ValueError(f"x must be (N, D) with N >= 2, got {tuple(x.shape)}")
         if not torch.isfinite(x).all():
             raise ValueError("x contains NaN or inf")
-        n, d = x.shape
+        n = x.shape[0]
         x64 = x.to(torch.float64)
         mean = x64.mean(dim=0)
         # Thin SVD of the centred data: rows of vh are the principal axes.
@@ -151,10 +152,13 @@ class PCA(nn.Module):
 
     def _check_fitted(self) -> None:
         if not self.is_fitted:
-            raise RuntimeError("PCA is not fitted: call fit(reference_features) or load a state_dict")
+            raise RuntimeError(
+                "PCA is not fitted: call fit(reference_features) or load a state_dict"
+            )
 
-    def _load_from_state_dict(self, state_dict, prefix, local_metadata, strict, missing_keys,
-                              unexpected_keys, error_msgs):
+    def _load_from_state_dict(
+        self, state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys, error_msgs
+    ):
         # Resize the (possibly empty) buffers to the saved shapes, so that an unfitted
         # PCA built from the same config accepts a fitted state_dict.
         for name in _BUFFERS:
@@ -162,5 +166,6 @@ class PCA(nn.Module):
             if key in state_dict:
                 src = state_dict[key]
                 setattr(self, name, torch.empty_like(src, device=getattr(self, name).device))
-        super()._load_from_state_dict(state_dict, prefix, local_metadata, strict, missing_keys,
-                                      unexpected_keys, error_msgs)
+        super()._load_from_state_dict(
+            state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys, error_msgs
+        )

@@ -15,6 +15,16 @@ from mspr_torch.features.extract import cache_key, cache_path, extract_features
 from mspr_torch.features.pixels import PixelsBackbone
 
 
+@pytest.fixture(autouse=True, scope="module")
+def _one_torch_thread():
+    """One intra-op thread: on a shared, oversubscribed CPU, OpenMP's spinning makes
+    2-thread convolutions up to ~40x slower (measured on EfficientNet, 4 x 32x48)."""
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
 class CountingPixels(PixelsBackbone):
     """PixelsBackbone that counts forward calls and frames."""
 
@@ -57,7 +67,9 @@ def plain_reference(route: Route, backbone: Backbone) -> torch.Tensor:
 def test_equals_frame_by_frame(batch_size, num_workers):
     route = array_route()
     bb = PixelsBackbone(image_size=(12, 16), patch_size=4)
-    feats = extract_features(route, bb, batch_size=batch_size, num_workers=num_workers, progress=False)
+    feats = extract_features(
+        route, bb, batch_size=batch_size, num_workers=num_workers, progress=False
+    )
     assert feats.dtype == torch.float32 and feats.device.type == "cpu"
     assert tuple(feats.shape) == (10, 192)
     torch.testing.assert_close(feats, plain_reference(route, bb))
