@@ -102,7 +102,15 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--workers", type=int, default=2, help="decode threads for end to end")
     ap.add_argument("--only", nargs="*", help="backbone names to run (default: all)")
+    ap.add_argument(
+        "--threads",
+        type=int,
+        default=None,
+        help="torch intra-op threads (default: torch's); use 1 on a shared, busy CPU",
+    )
     args = ap.parse_args(argv)
+    if args.threads is not None:
+        torch.set_num_threads(args.threads)
     device = torch.device(args.device)
     root = data_root() / "gardens_point_walking" / "GardensPointWalking"
     if not root.is_dir():

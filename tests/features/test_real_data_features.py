@@ -31,7 +31,8 @@ HALF = (480, 270)  # (W, H): day frames are 960x540, an exact factor 2
 CNN_INPUT = (72, 128)  # small keeps the test fast; 224x224 gives R@1 0.86 (benchmarks/)
 
 
-# Two EfficientNet passes over 400 frames: ~10 s on 2 idle cores (marked slow, still run in CI).
+# Two EfficientNet passes over 400 frames (marked slow, still run in CI); the whole file
+# takes ~14 s of CPU time (measured with `time pytest`, load-independent).
 @pytest.fixture(autouse=True, scope="module")
 def _one_torch_thread():
     """One intra-op thread: on a shared, oversubscribed CPU, OpenMP's spinning makes
