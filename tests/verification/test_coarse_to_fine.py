@@ -1,4 +1,9 @@
-"""CoarseToFine modes against plain-loop references of Algorithm 2 and the coherence rule."""
+"""CoarseToFine modes against plain-loop references of Algorithm 2, coherence and fused.
+
+Strict references (``partial=False``) answer only where every scale's window fits; the
+partial references verify each fine window with the coarser scales that fit around its
+anchor.
+"""
 
 import pytest
 import torch
@@ -58,7 +63,7 @@ def small_problem(seed=0, n=26):
 def test_paper_mode_equals_loop(margin):
     query, ref = small_problem()
     sizes = [3, 6, 9]
-    out = CoarseToFine(mode="paper", fine_margin=margin, matcher=SequenceMatcher(chunk_rows=4))(
+    out = CoarseToFine(mode="paper", fine_margin=margin, partial=False, matcher=SequenceMatcher(chunk_rows=4))(
         [ScaleEmbeddings(s, query, ref) for s in reversed(sizes)]  # any order
     )
     assert isinstance(out, MultiScaleMatch) and out.sizes == (3, 6, 9)
@@ -75,21 +80,25 @@ def test_paper_mode_equals_loop(margin):
 
 
 def test_coherence_mode_equals_loop():
+    """Strict coherence: frames without a full coarse window get no answer."""
     query, ref = small_problem(seed=4)
     sizes, m = [3, 8], 1
-    out = CoarseToFine(mode="coherence", fine_margin=m)([ScaleEmbeddings(s, query, ref) for s in sizes])
+    out = CoarseToFine(mode="coherence", fine_margin=m, partial=False)(
+        [ScaleEmbeddings(s, query, ref) for s in sizes]
+    )
     for a in range(7, query.shape[1]):
         p1, c1 = best_start(query, ref, a - 2, 3)
         pc, _ = best_start(query, ref, a - 7, 8)
         ok = p1 - m < pc + 8 and pc < p1 + 3 + m
         assert int(out.match.index[a]) == (p1 + 2 if ok else -1)
         assert float(out.match.cost[a]) == (pytest.approx(c1) if ok else float("inf"))
+    assert (out.match.index[:7] == -1).all()
 
 
 def test_fused_mode_equals_loop():
     query, ref = small_problem(seed=5, n=20)
     sizes = [3, 6]
-    out = CoarseToFine(mode="fused", fine_margin=1, scale_weights="equal")(
+    out = CoarseToFine(mode="fused", fine_margin=1, scale_weights="equal", partial=False)(
         [ScaleEmbeddings(s, query, ref) for s in sizes]
     )
 
@@ -145,3 +154,183 @@ def test_configs_instantiate(name):
     q, r = small_problem()
     out = ver([ScaleEmbeddings(s, q, r) for s in (3, 6)])
     assert out.match.index.shape == (q.shape[1],)
+
+
+# ---------------------------------------------------------------- partial hierarchy
+def anchor_at(size, anchor):
+    return size - 1 if anchor == "end" else size // 2
+
+
+def fitting(a, sizes, n_q, anchor):
+    """Scales whose window of S frames fits around anchor frame a."""
+    return [s for s in sizes if 0 <= a - anchor_at(s, anchor) and a - anchor_at(s, anchor) + s <= n_q]
+
+
+class Costs:
+    """Plain-loop window costs of one small problem, raw and z-scored per head."""
+
+    def __init__(self, query, ref):
+        self.query, self.ref = query, ref
+        n_h, n_q, n_r = query.shape[0], query.shape[1], ref.shape[1]
+        self.d = [[[float(((query[h, i] - ref[h, j]) ** 2).sum()) for j in range(n_r)]
+                   for i in range(n_q)] for h in range(n_h)]
+        self.n_r = n_r
+
+    def row(self, h, w, s):
+        return [sum(self.d[h][w + t][p + t] for t in range(s)) for p in range(self.n_r - s + 1)]
+
+    def raw(self, w, s):
+        """min over heads of the window costs (Eq. 7-8) against every reference start."""
+        rows = [self.row(h, w, s) for h in range(len(self.d))]
+        return [min(col) for col in zip(*rows)]
+
+    def z(self, w, s):
+        """min over heads of each head's row z-scored over reference starts."""
+        out = []
+        for h in range(len(self.d)):
+            row = self.row(h, w, s)
+            mean = sum(row) / len(row)
+            std = (sum((v - mean) ** 2 for v in row) / len(row)) ** 0.5
+            out.append([(v - mean) / std for v in row])
+        return [min(col) for col in zip(*out)]
+
+
+def argmin(row, allowed=None):
+    best, arg = float("inf"), -1
+    for p, v in enumerate(row):
+        if (allowed is None or allowed(p)) and v < best:
+            best, arg = v, p
+    return arg, best
+
+
+def overlap(p, s1, pc, sc, m):
+    return p - m < pc + sc and pc < p + s1 + m
+
+
+def loop_partial(costs, sizes, mode, margin, anchor, weights=None, calibration="mean",
+                 confidence="fused"):
+    """Per fine window: (anchor frame, answer start, confidence, number of fitting scales)."""
+    n_q = costs.query.shape[1]
+    s1 = sizes[0]
+    out = []
+    for w1 in range(n_q - s1 + 1):
+        a = w1 + anchor_at(s1, anchor)
+        avail = fitting(a, sizes, n_q, anchor)
+        rows = {s: (costs.z if mode == "fused" else costs.raw)(a - anchor_at(s, anchor), s) for s in avail}
+        hyp = {s: argmin(rows[s])[0] for s in avail}
+        coarse = avail[1:]
+        n_p1 = len(rows[s1])
+        ranges = [{p for p in range(n_p1) if hyp[c] - margin <= p <= hyp[c] + c - s1 + margin}
+                  for c in coarse]
+        in_some_range = set().union(*ranges).__contains__
+        if mode == "paper":
+            if not coarse:
+                p, c = argmin(rows[s1])
+            else:
+                cands = [argmin(rows[s1], r.__contains__) for r in ranges]
+                p, c = min(cands, key=lambda pc: pc[1])  # first (finer) on ties
+        elif mode == "coherence":
+            p = hyp[s1]
+            ok = all(overlap(p, s1, hyp[c], c, margin) for c in coarse)
+            p, c = (p, rows[s1][p]) if ok else (-1, float("inf"))
+        else:
+            w = {s: weights[s] for s in avail}
+            total = sum(w.values())
+            wn = {s: v / total for s, v in w.items()}
+            scores = []
+            for p in range(n_p1):
+                acc = 0.0
+                for s in avail:
+                    q = p + anchor_at(s1, anchor) - anchor_at(s, anchor)
+                    acc = acc + wn[s] * rows[s][q] if 0 <= q < len(rows[s]) else float("inf")
+                scores.append(acc)
+            p, c = argmin(scores, in_some_range if coarse else None)
+            if calibration == "stouffer":
+                c = c / sum(v * v for v in wn.values()) ** 0.5
+            elif calibration == "absent_zero":
+                c = c * total / sum(weights[s] for s in sizes)
+            if confidence == "agreement":
+                c = c * sum(overlap(p, s1, hyp[k], k, margin) for k in coarse) / (len(sizes) - 1)
+        out.append((a, p, c, len(avail)))
+    if mode == "fused" and calibration == "group_zscore":
+        for g in {n for *_, n in out}:
+            vals = [c for _, _, c, n in out if n == g and c < float("inf")]
+            mean = sum(vals) / len(vals)
+            std = max((sum((v - mean) ** 2 for v in vals) / len(vals)) ** 0.5, 1e-8)
+            out = [(a, p, (c - mean) / std if n == g and c < float("inf") else c, n) for a, p, c, n in out]
+    return out
+
+
+def check_frames(match, ref_loop, s1, anchor, n_q):
+    answered = set()
+    for a, p, c, _ in ref_loop:
+        answered.add(a)
+        want = -1 if p < 0 else p + anchor_at(s1, anchor)
+        assert int(match.index[a]) == want, f"frame {a}"
+        if p >= 0:
+            assert float(match.cost[a]) == pytest.approx(c, abs=1e-9), f"frame {a}"
+        else:
+            assert float(match.cost[a]) == float("inf")
+    for f in set(range(n_q)) - answered:
+        assert int(match.index[f]) == -1
+
+
+@pytest.fixture(scope="module")
+def partial_problem():
+    query, ref = small_problem(seed=7, n=24)
+    return query, ref, Costs(query, ref)
+
+
+@pytest.mark.parametrize("anchor", ["end", "center"])
+@pytest.mark.parametrize("mode,margin", [("paper", 0), ("paper", 2), ("coherence", 1)])
+def test_partial_paper_and_coherence_equal_loop(partial_problem, anchor, mode, margin):
+    query, ref, costs = partial_problem
+    sizes = [3, 6, 9]
+    out = CoarseToFine(mode=mode, fine_margin=margin, matcher=SequenceMatcher(anchor=anchor, chunk_rows=5))(
+        [ScaleEmbeddings(s, query, ref) for s in sizes]
+    )
+    ref_loop = loop_partial(costs, sizes, mode, margin, anchor)
+    assert {n for *_, n in ref_loop} == {1, 2, 3}  # every kind of partial hierarchy occurs
+    check_frames(out.match, ref_loop, 3, anchor, query.shape[1])
+    # scales that do not fit have no hypothesis; those that fit have their own argmin
+    for s, hyp in zip(sizes, out.per_scale):
+        for a, *_ in ref_loop:
+            if s in fitting(a, sizes, query.shape[1], anchor):
+                p, _ = argmin(costs.raw(a - anchor_at(s, anchor), s))
+                assert int(hyp.match.index[a]) == p + anchor_at(s, anchor)
+            else:
+                assert int(hyp.match.index[a]) == -1
+
+
+@pytest.mark.parametrize("anchor", ["end", "center"])
+@pytest.mark.parametrize("calibration", ["mean", "stouffer", "absent_zero", "group_zscore"])
+@pytest.mark.parametrize("confidence", ["fused", "agreement"])
+def test_partial_fused_equals_loop(partial_problem, anchor, calibration, confidence):
+    query, ref, costs = partial_problem
+    sizes = [3, 6, 9]
+    out = CoarseToFine(
+        mode="fused", fine_margin=1, scale_weights="length", partial_confidence=calibration,
+        confidence=confidence, matcher=SequenceMatcher(anchor=anchor, chunk_rows=4),
+    )([ScaleEmbeddings(s, query, ref) for s in sizes])
+    ref_loop = loop_partial(costs, sizes, "fused", 1, anchor, weights={s: float(s) for s in sizes},
+                            calibration=calibration, confidence=confidence)
+    check_frames(out.match, ref_loop, 3, anchor, query.shape[1])
+
+
+@pytest.mark.parametrize("mode", ["paper", "coherence", "fused"])
+def test_partial_equals_strict_where_every_scale_fits(mode):
+    query, ref = small_problem(seed=3)
+    emb = [ScaleEmbeddings(s, query, ref) for s in (3, 6, 9)]
+    strict = CoarseToFine(mode=mode, partial=False)(emb).match
+    part = CoarseToFine(mode=mode, partial=True)(emb).match
+    full = strict.answered | (torch.arange(query.shape[1]) >= 8)
+    assert torch.equal(part.index[full], strict.index[full])
+    torch.testing.assert_close(part.cost[full], strict.cost[full])
+    assert (strict.index[:8] == -1).all() and (part.index[2:8] >= 0).all()
+
+
+def test_new_option_errors():
+    with pytest.raises(ValueError, match="partial_confidence"):
+        CoarseToFine(partial_confidence="max")
+    with pytest.raises(ValueError, match="confidence"):
+        CoarseToFine(confidence="votes")
