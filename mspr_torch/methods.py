@@ -149,7 +149,7 @@ def run_methods(
         suite.add("multi_scale", to_frames(ms.match), pair, mode=ms.mode)
         suite.per_scale_index = {f"s{s.size}": to_frames(s.match).index.cpu() for s in ms.per_scale}
 
-        paper = CoarseToFine(mode="paper", fine_margin=0, matcher=_equal_speed(matcher))
+        paper = CoarseToFine(mode="paper", fine_margin=0, partial=False, matcher=_equal_speed(matcher))
         suite.add("multi_scale_paper", to_frames(paper(learned).match), pair, mode="paper")
         if len(learned) > 1:
             suite.add("multi_scale_euclidean", to_frames(verifier(euclid).match), pair, mode=ms.mode)
