@@ -14,7 +14,7 @@ obtained (offline) the row falls back to random init and says so.
 
 Usage:
     python benchmarks/bench_features.py            # all 200 + 200 frames
-    python benchmarks/bench_features.py --quick    # every 8th frame, 1 timing repeat
+    python benchmarks/bench_features.py --quick    # every 8th frame, 1 repeat, 1 thread
     python benchmarks/bench_features.py --device cuda
 """
 
@@ -106,9 +106,11 @@ def main(argv: list[str] | None = None) -> None:
         "--threads",
         type=int,
         default=None,
-        help="torch intra-op threads (default: torch's); use 1 on a shared, busy CPU",
+        help="torch intra-op threads (default: torch's, 1 with --quick); 1 suits a busy CPU",
     )
     args = ap.parse_args(argv)
+    if args.threads is None and args.quick:
+        args.threads = 1  # CI smoke run: shared runners make multi-threaded convs spin
     if args.threads is not None:
         torch.set_num_threads(args.threads)
     device = torch.device(args.device)
