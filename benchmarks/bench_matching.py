@@ -1,11 +1,20 @@
 """Benchmark of distances, sequence costs and per-scale argmins.
 
-(1) all sequence costs and per-scale argmins for 5 scales x 4 offsets (sizes 6..96)
-    on an N x N route, against a plain loop over (t) timed on a smaller route and
-    scaled by Q * R * length; (2) distance-matrix GFLOP/s against a plain torch.mm of
-    the same size; (3) peak memory of the chunked recognition on a large route.
+(1) all sequence costs and per-scale argmins (``SequenceMatcher`` forward: distances,
+    Eq. 7 sums, best start and head per window) for 5 scales x 4 offset heads (sizes
+    6..96) on an N x N route, against a plain loop (per head: ``cdist ** 2``, then one
+    shifted-slice addition per window frame t, then ``argmin``). The plain loop runs
+    on the same N x N route for one head per scale and is scaled by 4 (the 4 heads of
+    a scale have identical shapes, hence identical work): no extrapolation in size.
+(2) distance-matrix GFLOP/s (2 Q R E per head) of ``pairwise_sq_dist`` against a plain
+    ``torch.mm`` of the same size, and against the ``baddbmm`` with broadcast norms it
+    replaced.
+(3) time and peak memory of the chunked recognition on a large route.
 
-    python benchmarks/bench_matching.py [--quick] [--device cpu|cuda]
+Times are medians over ``--repeat`` runs; compare ratios within one run (shared
+machines are noisy).
+
+    python benchmarks/bench_matching.py [--quick] [--device cpu|cuda] [--dim 64 128] [--threads 2]
 """
 
 from __future__ import annotations
@@ -14,7 +23,9 @@ import argparse
 import os
 import platform
 import resource
+import statistics
 import time
+from collections.abc import Callable
 
 import torch
 
@@ -26,6 +37,17 @@ SIZES = (6, 12, 24, 48, 96)
 def _sync(dev: torch.device) -> None:
     if dev.type == "cuda":
         torch.cuda.synchronize(dev)
+
+
+def _median_time(fn: Callable[[], object], dev: torch.device, repeat: int) -> float:
+    times = []
+    for _ in range(repeat):
+        _sync(dev)
+        t0 = time.perf_counter()
+        fn()
+        _sync(dev)
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times)
 
 
 def bank(n: int, heads: int, dim: int, dev: torch.device, seed: int = 0) -> list[ScaleEmbeddings]:
@@ -40,10 +62,10 @@ def bank(n: int, heads: int, dim: int, dev: torch.device, seed: int = 0) -> list
     ]
 
 
-def plain_loop(scales: list[ScaleEmbeddings]) -> None:
+def plain_loop(scales: list[ScaleEmbeddings], heads: int | None = None) -> None:
     """Reference: per head, distances then a loop over t of shifted-slice additions."""
     for sc in scales:
-        for h in range(sc.n_heads):
+        for h in range(sc.n_heads if heads is None else heads):
             d = torch.cdist(sc.query[h], sc.ref[h]) ** 2
             n_q, n_r = d.shape
             out = torch.zeros(n_q - sc.size + 1, n_r - sc.size + 1, dtype=d.dtype, device=d.device)
@@ -57,83 +79,90 @@ def run_all(scales: list[ScaleEmbeddings], matcher: SequenceMatcher) -> None:
         matcher(sc)
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="small sizes for CI")
-    ap.add_argument("--device", default="cpu")
-    ap.add_argument("--dim", type=int, default=64, help="embedding dim E")
-    args = ap.parse_args()
-    dev = torch.device(args.device)
-    n_main, n_loop, n_mem, mem_heads = (600, 300, 2000, 24) if args.quick else (3576, 600, 10000, 24)
-    print(f"machine: {platform.processor() or platform.machine()}, cores={os.cpu_count()}, "
-          f"torch threads={torch.get_num_threads()}, torch {torch.__version__}, device {dev}"
-          + (f" ({torch.cuda.get_device_name(dev)})" if dev.type == "cuda" else ""))
-    matcher = SequenceMatcher()
+def bench_recognition(n: int, dim: int, dev: torch.device, repeat: int) -> None:
+    scales = bank(n, 20, dim, dev)
+    run_all(bank(200, 20, dim, dev), SequenceMatcher())  # warm-up
+    t_fast = _median_time(lambda: run_all(scales, SequenceMatcher()), dev, repeat)
+    t_top5 = _median_time(lambda: run_all(scales, SequenceMatcher(top_k=5)), dev, repeat)
+    per_head = _median_time(lambda: plain_loop(scales, heads=1), dev, max(1, repeat // 2))
+    t_loop = 4 * per_head
+    print(f"(1) E={dim}, 20 heads (5 scales x 4 offsets, sizes {SIZES}) on {n} x {n}: "
+          f"{t_fast:.2f} s (top_k=1), {t_top5:.2f} s (top_k=5); plain loop {per_head:.2f} s "
+          f"for one head per scale at the same size, x4 heads = {t_loop:.1f} s -> "
+          f"{t_loop / t_fast:.1f}x faster")
 
-    # (1) all sequence costs + per-scale argmins, 20 heads.
-    scales = bank(n_main, 20, args.dim, dev)
-    run_all(bank(200, 20, args.dim, dev), matcher)  # warm-up
-    _sync(dev)
-    t0 = time.perf_counter()
-    run_all(scales, matcher)
-    _sync(dev)
-    t_fast = time.perf_counter() - t0
-    small = bank(n_loop, 20, args.dim, dev)
-    _sync(dev)
-    t0 = time.perf_counter()
-    plain_loop(small)
-    _sync(dev)
-    t_loop_small = time.perf_counter() - t0
-    work = lambda n: sum(4 * (n - s + 1) ** 2 * s for s in SIZES)  # noqa: E731  Q*R*length
-    t_loop = t_loop_small * work(n_main) / work(n_loop)
-    print(f"(1) 20 heads (5 scales x 4 offsets, sizes {SIZES}) on {n_main} x {n_main}: "
-          f"{t_fast:.2f} s; plain loop {t_loop_small:.2f} s on {n_loop} x {n_loop}, scaled by "
-          f"Q*R*length to {t_loop:.1f} s -> {t_loop / t_fast:.0f}x faster")
 
-    # (2) distance matrices vs torch.mm.
-    q, r = scales[-1].query, scales[-1].ref  # [4, N, E]
-    flops = 2.0 * q.shape[0] * q.shape[1] * r.shape[1] * q.shape[2]
-    reps = 3
-    pairwise_sq_dist(q, r)
-    _sync(dev)
-    t0 = time.perf_counter()
-    for _ in range(reps):
-        pairwise_sq_dist(q, r)
-    _sync(dev)
-    t_d = (time.perf_counter() - t0) / reps
-    torch.bmm(q, r.transpose(1, 2))
-    _sync(dev)
-    t0 = time.perf_counter()
-    for _ in range(reps):
+def bench_distances(n: int, dim: int, dev: torch.device, repeat: int) -> None:
+    g = torch.Generator().manual_seed(2)
+    q = torch.randn(4, n, dim, generator=g).to(dev)
+    r = torch.randn(4, n, dim, generator=g).to(dev)
+    flops = 2.0 * q.shape[0] * n * n * dim
+
+    def baddbmm() -> torch.Tensor:
+        q_sq = (q * q).sum(-1, keepdim=True)
+        r_sq = (r * r).sum(-1).unsqueeze(-2)
+        return torch.baddbmm(q_sq + r_sq, q, r.transpose(1, 2), alpha=-2.0).clamp_min_(0)
+
+    def mm() -> None:
         for h in range(q.shape[0]):
             torch.mm(q[h], r[h].T)
-    _sync(dev)
-    t_mm = (time.perf_counter() - t0) / reps
-    print(f"(2) distances 4 x {n_main} x {n_main} x E={args.dim}: {flops / t_d / 1e9:.1f} GFLOP/s "
-          f"(pairwise_sq_dist) vs {flops / t_mm / 1e9:.1f} GFLOP/s (plain torch.mm)")
 
-    # (3) peak memory on a large route, 24 heads.
-    del scales, small
-    big = bank(n_mem, mem_heads, args.dim, torch.device("cpu"), seed=1)
+    pairwise_sq_dist(q, r)
+    mm()
+    t_d = _median_time(lambda: pairwise_sq_dist(q, r), dev, repeat)
+    t_mm = _median_time(mm, dev, repeat)
+    t_old = _median_time(baddbmm, dev, repeat)
+    print(f"(2) distances 4 x {n} x {n} x E={dim}: {flops / t_d / 1e9:.1f} GFLOP/s "
+          f"(pairwise_sq_dist) vs {flops / t_mm / 1e9:.1f} GFLOP/s (plain torch.mm) vs "
+          f"{flops / t_old / 1e9:.1f} GFLOP/s (baddbmm with broadcast norms)")
+
+
+def bench_memory(n: int, heads: int, dim: int, dev: torch.device) -> None:
+    big = bank(n, heads, dim, torch.device("cpu"), seed=1)
     emb_bytes = sum(s.query.nbytes + s.ref.nbytes for s in big)
     big = [ScaleEmbeddings(s.size, s.query.to(dev), s.ref.to(dev)) for s in big]
     if dev.type == "cuda":
         torch.cuda.reset_peak_memory_stats(dev)
     before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
+    _sync(dev)
     t0 = time.perf_counter()
     for s in big:
-        SequenceMatcher(chunk_rows=256)(s)
+        SequenceMatcher()(s)
     _sync(dev)
     t_big = time.perf_counter() - t0
     after = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
-    full = mem_heads * n_mem * n_mem * 4 / 2**30
-    msg = (f"(3) {n_mem} x {n_mem}, {mem_heads} heads ({len(SIZES)} scales, chunk_rows=256): "
+    full = heads * n * n * 4 / 2**30
+    msg = (f"(3) E={dim}, {n} x {n}, {heads} heads ({len(SIZES)} scales, chunk_rows=512): "
            f"{t_big:.1f} s; process peak RSS {after:.2f} GiB (was {before:.2f} GiB before; "
            f"embeddings {emb_bytes / 2**30:.2f} GiB); all heads' full float32 matrices would be "
            f"{full:.1f} GiB")
     if dev.type == "cuda":
         msg += f"; torch.cuda.max_memory_allocated {torch.cuda.max_memory_allocated(dev) / 2**30:.2f} GiB"
     print(msg)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="small sizes for CI")
+    ap.add_argument("--device", default="cpu")
+    ap.add_argument("--dim", type=int, nargs="+", default=[64, 128], help="embedding dims E")
+    ap.add_argument("--threads", type=int, default=None, help="torch.set_num_threads (default: torch's)")
+    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--skip-memory", action="store_true", help="skip (3)")
+    args = ap.parse_args()
+    if args.threads is not None:
+        torch.set_num_threads(args.threads)
+    dev = torch.device(args.device)
+    n_main, n_mem, mem_heads = (600, 2000, 24) if args.quick else (3576, 10000, 24)
+    print(f"machine: {platform.processor() or platform.machine()}, cores={os.cpu_count()}, "
+          f"torch threads={torch.get_num_threads()}, torch {torch.__version__}, device {dev}"
+          + (f" ({torch.cuda.get_device_name(dev)})" if dev.type == "cuda" else ""))
+    for dim in args.dim:
+        bench_recognition(n_main, dim, dev, args.repeat)
+    for dim in args.dim:
+        bench_distances(n_main, dim, dev, args.repeat)
+    if not args.skip_memory:
+        bench_memory(n_mem, mem_heads, args.dim[0], dev)
 
 
 if __name__ == "__main__":

@@ -3,7 +3,8 @@
 Each metric head maps features to embeddings ``y = L x``, so the squared
 Mahalanobis distance ``(x - z)^T L^T L (x - z)`` is the squared Euclidean distance
 between embeddings. All query/reference pairs are computed as one matrix product
-per head (``|a|^2 + |b|^2 - 2 a.b``, batched over heads), never pair by pair.
+per head (``|a|^2 + |b|^2 - 2 a.b``, batched over heads, with the norms folded into
+the product as two extra coordinates), never pair by pair.
 
 Normalisations offered here, all optional:
 
@@ -38,19 +39,8 @@ def _check_emb(name: str, x: torch.Tensor) -> None:
         raise ValueError(f"{name} must be floating point, got {x.dtype}")
 
 
-def pairwise_sq_dist(query: torch.Tensor, ref: torch.Tensor) -> torch.Tensor:
-    """Squared Euclidean distances between all query and reference embeddings.
-
-    One (batched) matrix product: ``|q|^2 + |r|^2 - 2 q r^T``, clamped at 0 (rounding
-    can make the expansion slightly negative for near-identical vectors).
-
-    Args:
-        query: (..., Q, E) query embeddings (e.g. (M, Q, E) for M offset heads).
-        ref: (..., R, E) reference embeddings with the same leading dims.
-
-    Returns:
-        (..., Q, R) squared distances, dtype and device of the inputs; lower is closer.
-    """
+def check_pair(query: torch.Tensor, ref: torch.Tensor) -> None:
+    """ValueError unless query (..., Q, E) and ref (..., R, E) share leading dims, E, dtype, device."""
     _check_emb("query", query)
     _check_emb("ref", ref)
     if query.shape[:-2] != ref.shape[:-2] or query.shape[-1] != ref.shape[-1]:
@@ -63,14 +53,64 @@ def pairwise_sq_dist(query: torch.Tensor, ref: torch.Tensor) -> torch.Tensor:
             f"query and ref must share dtype and device, got {query.dtype}/{query.device} "
             f"and {ref.dtype}/{ref.device}"
         )
+
+
+def augment_query(query: torch.Tensor) -> torch.Tensor:
+    """(..., Q, E) -> (..., Q, E + 2) rows ``[-2 q, |q|^2, 1]`` (see :func:`augment_ref`)."""
+    sq = (query * query).sum(-1, keepdim=True)  # [..., Q, 1]
+    return torch.cat([query * -2, sq, torch.ones_like(sq)], dim=-1)
+
+
+def augment_ref(ref: torch.Tensor) -> torch.Tensor:
+    """(..., R, E) -> (..., R, E + 2) rows ``[r, 1, |r|^2]``.
+
+    ``augment_query(q) @ augment_ref(r).T = |q|^2 + |r|^2 - 2 q.r``: the whole squared
+    distance comes out of one matrix product, with no pass over the (Q, R) result to
+    add the norms.
+    """
+    sq = (ref * ref).sum(-1, keepdim=True)  # [..., R, 1]
+    return torch.cat([ref, torch.ones_like(sq), sq], dim=-1)
+
+
+def sq_dist_from_augmented(
+    query_aug: torch.Tensor, ref_aug: torch.Tensor, out: torch.Tensor | None = None
+) -> torch.Tensor:
+    """Squared distances from :func:`augment_query` / :func:`augment_ref` rows, clamped at 0.
+
+    Args:
+        query_aug: (B, Q, E + 2). ref_aug: (B, R, E + 2).
+        out: optional (B, Q, R) destination (a view with unit column stride is fine).
+
+    Returns:
+        (B, Q, R) squared distances (``out`` when given).
+    """
+    # NT product, as torch.mm(q, r.T): ref_aug stays row-major.
+    dist = torch.bmm(query_aug, ref_aug.transpose(1, 2), out=out)
+    return dist.clamp_min_(0)
+
+
+def pairwise_sq_dist(query: torch.Tensor, ref: torch.Tensor) -> torch.Tensor:
+    """Squared Euclidean distances between all query and reference embeddings.
+
+    One (batched) matrix product of augmented rows ``[-2 q, |q|^2, 1] . [r, 1, |r|^2]``
+    = ``|q|^2 + |r|^2 - 2 q r^T`` (E + 2 instead of E multiply-adds per entry, and no
+    extra pass to add the norms), clamped at 0 in place (rounding can make the
+    expansion slightly negative for near-identical vectors). The rounding error is
+    about ``E * eps * (|q|^2 + |r|^2)``, as for any expansion-based distance.
+
+    Args:
+        query: (..., Q, E) query embeddings (e.g. (M, Q, E) for M offset heads).
+        ref: (..., R, E) reference embeddings with the same leading dims.
+
+    Returns:
+        (..., Q, R) squared distances, dtype and device of the inputs; lower is closer.
+    """
+    check_pair(query, ref)
     lead = query.shape[:-2]
     q = query.reshape(-1, *query.shape[-2:])  # [..., Q, E] -> [B, Q, E]
     r = ref.reshape(-1, *ref.shape[-2:])  # [..., R, E] -> [B, R, E]
-    q_sq = (q * q).sum(-1, keepdim=True)  # [B, Q, 1]
-    r_sq = (r * r).sum(-1).unsqueeze(-2)  # [B, 1, R]
-    # baddbmm: (q_sq + r_sq) - 2 q r^T in one fused call.
-    dist = torch.baddbmm(q_sq + r_sq, q, r.transpose(1, 2), beta=1.0, alpha=-2.0)
-    return dist.clamp_min_(0).reshape(*lead, q.shape[-2], r.shape[-2])
+    dist = sq_dist_from_augmented(augment_query(q), augment_ref(r))  # [B, Q, R]
+    return dist.reshape(*lead, q.shape[-2], r.shape[-2])
 
 
 def center_per_traverse(query: torch.Tensor, ref: torch.Tensor) -> CenteredPair:

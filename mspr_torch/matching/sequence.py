@@ -2,16 +2,17 @@
 
 ``sequence_cost(dist, S)[q, p] = sum_{t<S} dist[q + t, p + t]`` is the cost of
 matching the query window starting at frame q with the reference window starting
-at frame p. It is computed in O(Q R) whatever S from prefix sums along the
-diagonals, differenced S rows apart: on CPU by one vectorised in-place add per row
-(``c[i, j] = x[i, j] + c[i-1, j-1]``), on other devices by shearing the matrix so
-that diagonals become columns and calling ``cumsum`` (few kernel launches). Rows are processed in chunks of ``chunk_rows`` output rows, which
-(i) bounds memory and (ii) bounds the float32 rounding of the cumulative sums:
-a prefix never runs over more than ``chunk_rows + S - 1`` frames, and it sums
-``dist - mean(chunk)`` (the mean is added back as ``S * mean``), so the absolute
-error stays below about ``(chunk_rows + S) * eps * max|dist - mean|`` plus the
-rounding of ``S * mean`` on any route length (a single prefix over a 10,000-frame
-route would lose orders of magnitude more).
+at frame p. It is computed in O(Q R) whatever S, without prefix-sum differences:
+the query rows are cut into blocks of S rows, and along every diagonal each block
+gets its suffix sums (from a row down to the block's last row) and its prefix sums
+(from the block's first row down to a row). A window of S rows starts in one block
+and ends in the next, so ``window = suffix(start) + prefix(start + S - 1)`` (the
+suffix alone when the window starts on a block boundary). Both sweeps are S - 1
+vectorised adds, each over one row position of every block at once; no term is
+ever subtracted, so in float32 the absolute error of a window is at most about
+``(S - 1) * eps * sum_t |dist[q + t, p + t]|`` (a relative error below S * eps for
+distances >= 0), whatever the route length, the chunking or the device. Rows are
+processed in chunks of about ``chunk_rows`` output rows to bound memory.
 
 :func:`sequence_cost_speeds` sums along lines of other slopes (SeqSLAM-style
 velocities) for traverses driven at different speeds.
@@ -19,10 +20,9 @@ velocities) for traverses driven at different speeds.
 
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 import torch
-import torch.nn.functional as F
 
 DEFAULT_CHUNK_ROWS = 512
 
@@ -43,52 +43,59 @@ def _check_dist(dist: torch.Tensor, length: int) -> None:
 
 
 def _acc_dtype(dtype: torch.dtype) -> torch.dtype:
-    # Half precision cannot hold prefix sums; accumulate in float32 and cast back.
+    # Half precision cannot hold long sums; accumulate in float32 and cast back.
     return torch.float32 if dtype in (torch.float16, torch.bfloat16) else dtype
 
 
-def _diagonal_window_sums_rows(x: torch.Tensor, length: int) -> torch.Tensor:
-    """Same as :func:`_diagonal_window_sums`, by in-place diagonal prefix sums row by row.
+def chunk_output_rows(chunk_rows: int, length: int) -> int:
+    """Output rows per chunk: ``chunk_rows`` rounded down to a multiple of S (at least S).
 
-    ``c[i, j] = x[i, j] + c[i - 1, j - 1]`` as one vectorised add per row (on CPU this
-    streams each row once and beats the sheared ``cumsum``); overwrites ``x``.
+    Chunks then start on block boundaries, so that no block is split.
     """
-    n = x.shape[1]
-    b = n - length + 1
-    r_out = x.shape[2] - length + 1
-    for i in range(1, n):
-        x[:, i, 1:] += x[:, i - 1, :-1]
-    out = x[:, length - 1 :, length - 1 : length - 1 + r_out].clone()  # [N, b, R-S+1]
-    if b > 1 and r_out > 1:
-        out[:, 1:, 1:] -= x[:, : b - 1, : r_out - 1]
-    return out
+    return max(length, chunk_rows // length * length)
 
 
-def _diagonal_window_sums(x: torch.Tensor, length: int) -> torch.Tensor:
-    """Window sums along diagonals for one chunk.
+def block_rows(n_out: int, length: int) -> int:
+    """Rows of the work buffer for ``n_out`` output rows: n_out + S - 1 rounded up to S."""
+    return -(-(n_out + length - 1) // length) * length
+
+
+def window_sums_(x: torch.Tensor, work: torch.Tensor, length: int, n_out: int) -> torch.Tensor:
+    """Diagonal window sums of a chunk, in place.
 
     Args:
-        x: (N, n, R) distance rows, n = b + length - 1.
+        x: (N, n, W) frame distances of n = ``block_rows(n_out, S)`` consecutive query
+            rows (rows past ``n_out + S - 1`` must be finite, e.g. 0); overwritten.
+        work: (N, n, W) scratch of the same shape and dtype (any content).
         length: S.
+        n_out: output rows.
 
     Returns:
-        (N, b, R - S + 1): out[:, q, p] = sum_t x[:, q + t, p + t].
+        (N, n_out, W - S + 1) view of ``x`` with ``out[:, q, p] = sum_t x[:, q + t, p + t]``.
     """
-    n_batch, n, r = x.shape
-    b = n - length + 1
-    r_out = r - length + 1
-    xp = F.pad(x, (b - 1, b)).contiguous()  # [N, n, R] -> [N, n, Wp], Wp = R + 2b - 1
-    wp = r + 2 * b - 1
-    wz = r - length + b
-    # Shear: z[:, i, j] = xp[:, i, i + j] = x[:, i, i + j - (b - 1)]; diagonals -> columns.
-    z = xp.as_strided((n_batch, n, wz), (n * wp, wp + 1, 1), xp.storage_offset())
-    c = torch.cumsum(z, dim=1)  # [N, n, Wz] prefix sums down each diagonal
-    d = c[:, length - 1 :]  # [N, b, Wz] sum of rows 0..q+S-1
-    if b > 1:
-        d = torch.cat([d[:, :1], d[:, 1:] - c[:, : b - 1]], dim=1)  # minus rows 0..q-1
-    d = d.contiguous()
-    # Unshear: out[:, q, p] = d[:, q, p - q + b - 1].
-    return d.as_strided((n_batch, b, r_out), (b * wz, wz - 1, 1), d.storage_offset() + b - 1)
+    n_batch, n, width = x.shape
+    p_out = width - length + 1
+    if length == 1:
+        return x[:, :n_out]
+    nb = n // length
+    nbo = -(-n_out // length)  # blocks holding output rows (suffixes needed)
+    x4 = x.view(n_batch, nb, length, width)  # [N, n, W] -> [N, blocks, S, W]
+    w4 = work.view(n_batch, nb, length, width)
+    # Prefix sums down each diagonal within blocks 1.. (block 0's are never used).
+    # Column 0 of rows j >= 1 only feeds entries that no window reads; keep it finite.
+    w4[:, 1:, :, 0] = x4[:, 1:, :, 0]
+    w4[:, 1:, 0] = x4[:, 1:, 0]
+    for j in range(1, length):
+        torch.add(x4[:, 1:, j, 1:], w4[:, 1:, j - 1, :-1], out=w4[:, 1:, j, 1:])
+    # Suffix sums in place, bottom row of each block up (last column: never read).
+    xs = x4[:, :nbo]
+    for j in range(length - 2, -1, -1):
+        xs[:, :, j, :-1] += xs[:, :, j + 1, 1:]
+    # Window starting at row kS + j (j >= 1): suffix in block k + prefix of row j - 1
+    # of block k + 1, S - 1 columns further right.
+    nadd = min(nbo, nb - 1)
+    x4[:, :nadd, 1:, :p_out] += w4[:, 1 : nadd + 1, : length - 1, length - 1 :]
+    return x[:, :n_out, :p_out]
 
 
 def sequence_cost(
@@ -99,33 +106,36 @@ def sequence_cost(
     Args:
         dist: (..., Q, R) frame distances (finite), e.g. (M, Q, R) for M heads.
         length: S, window length in frames (1 <= S <= min(Q, R)).
-        chunk_rows: output rows per chunk (memory and float32 error bound).
+        chunk_rows: output rows per chunk (memory bound: two work buffers of about
+            (chunk_rows + S) x R entries per head), rounded down to a multiple of S.
 
     Returns:
         (..., Q - S + 1, R - S + 1): ``out[..., q, p] = sum_{t<S} dist[..., q + t, p + t]``,
-        dtype and device of ``dist``.
+        dtype and device of ``dist`` (half precision is summed in float32).
     """
     _check_dist(dist, length)
-    if chunk_rows < 1:
-        raise ValueError(f"chunk_rows must be >= 1, got {chunk_rows}")
+    if not isinstance(chunk_rows, int) or chunk_rows < 1:
+        raise ValueError(f"chunk_rows must be a positive int, got {chunk_rows!r}")
     *lead, q, r = dist.shape
     if length == 1:
         return dist.clone()
     acc = _acc_dtype(dist.dtype)
     x = dist.reshape(-1, q, r)  # [..., Q, R] -> [N, Q, R]
+    n_batch = x.shape[0]
     q_out, r_out = q - length + 1, r - length + 1
-    out = dist.new_empty(x.shape[0], q_out, r_out)
-    for q0 in range(0, q_out, chunk_rows):
-        b = min(chunk_rows, q_out - q0)
-        rows = x[:, q0 : q0 + b + length - 1].to(acc)
-        # Prefix sums of (d - mean) stay small: rounding no longer grows with the offset.
-        mu = rows.mean(dim=(1, 2), keepdim=True)  # [N, 1, 1]
-        rows = rows - mu  # a fresh tensor, overwritten by the in-place prefix sums
-        if dist.device.type == "cpu":
-            sums = _diagonal_window_sums_rows(rows, length)
-        else:
-            sums = _diagonal_window_sums(rows, length)
-        out[:, q0 : q0 + b] = (sums + length * mu).to(dist.dtype)
+    out = dist.new_empty(n_batch, q_out, r_out)
+    step = chunk_output_rows(chunk_rows, length)
+    n_max = block_rows(min(step, q_out), length)
+    buf = torch.empty(n_batch, n_max, r, dtype=acc, device=dist.device)
+    work = torch.empty_like(buf)
+    for q0 in range(0, q_out, step):
+        b = min(step, q_out - q0)
+        n = block_rows(b, length)
+        have = b + length - 1  # real rows of this chunk
+        u = buf[:, :n]
+        u[:, :have] = x[:, q0 : q0 + have]
+        u[:, have:] = 0
+        out[:, q0 : q0 + b] = window_sums_(u, work[:, :n], length, b)
     return out.reshape(*lead, q_out, r_out)
 
 

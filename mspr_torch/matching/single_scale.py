@@ -17,29 +17,69 @@ first S - 1 frames with ``"end"``, the ends with ``"center"``, a tail shorter th
 a stride) get no answer: index -1, cost +inf (they count as missed).
 
 Everything is computed in chunks of query windows: the distance rows a chunk needs
-(chunk + S - 1 rows, all heads), their sequence costs and argmins, then discarded,
-so a 10,000 x 10,000 route with two dozen heads never holds all heads' full
-matrices at once.
+(chunk + S - 1 rows, all heads; one matrix product per head written straight into a
+reused work buffer), their sequence costs (:func:`~mspr_torch.matching.sequence.
+window_sums_`, in place) and argmins, then discarded, so a 10,000 x 10,000 route
+with two dozen heads never holds all heads' full matrices at once. The argmin over
+reference starts and heads never materialises a (Q, R) index map: the minimum of each
+group of ``GROUP`` starts is taken per head and over heads (plain vectorised
+minima), and only the best few groups are searched element by element (the k best
+starts lie in the k groups with the lowest minima).
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 import torch
 from torch import nn
 
 from mspr_torch.match import Match
-from mspr_torch.matching.distances import local_contrast, pairwise_sq_dist, zscore_rows
+from mspr_torch.matching.distances import (
+    augment_query,
+    augment_ref,
+    local_contrast,
+    pairwise_sq_dist,
+    sq_dist_from_augmented,
+    zscore_rows,
+)
 from mspr_torch.matching.sequence import (
     DEFAULT_CHUNK_ROWS,
-    sequence_cost,
+    _acc_dtype,
+    block_rows,
     sequence_cost_speeds,
-    speed_offsets,
+    window_sums_,
 )
 
 ANCHORS = ("end", "center")
+GROUP = 64  # reference starts per group in the two-stage argmin
+
+
+class _Workspace:
+    """Two work buffers reused across the chunks of one call (grown on demand)."""
+
+    def __init__(self) -> None:
+        self.buf: torch.Tensor | None = None
+        self.work: torch.Tensor | None = None
+        self.view: torch.Tensor | None = None  # the buffer view handed out last
+
+    def get(
+        self, n_batch: int, rows: int, width: int, dtype: torch.dtype, device: torch.device
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        b = self.buf
+        if (
+            b is None
+            or b.shape[0] != n_batch
+            or b.shape[1] < rows
+            or b.shape[2] < width
+            or b.dtype != dtype
+            or b.device != device
+        ):
+            self.buf = torch.empty(n_batch, rows, width, dtype=dtype, device=device)
+            self.work = torch.empty_like(self.buf)
+        self.view = self.buf[:, :rows, :width]
+        return self.view, self.work[:, :rows, :width]
 
 
 @dataclass(frozen=True)
@@ -151,6 +191,58 @@ def served_frames(
     return owner
 
 
+def _zscore_rows_(x: torch.Tensor, eps: float = 1e-8) -> torch.Tensor:
+    """Z-score over the last dim in place (finite entries): sums, not Welford (faster on CPU)."""
+    n = x.shape[-1]
+    x.sub_(x.sum(-1, keepdim=True) / n)
+    std = torch.linalg.vector_norm(x, dim=-1, keepdim=True) / n**0.5
+    return x.div_(std.clamp_min(eps))
+
+
+def _best_over_heads(seq: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """(M, k, P) costs -> best over heads (k, P) and the first head reaching it (k, P) long."""
+    cost = seq[0].clone()
+    for h in range(1, seq.shape[0]):
+        torch.minimum(cost, seq[h], out=cost)
+    choice = torch.zeros(cost.shape, dtype=torch.long, device=cost.device)
+    if seq.shape[0] > 1:
+        for h in range(seq.shape[0] - 1, -1, -1):  # lowest head written last wins ties
+            choice.masked_fill_(seq[h] == cost, h)
+    return cost, choice
+
+
+def _smallest_starts(
+    grouped: torch.Tensor, seq: torch.Tensor, top: int
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The ``top`` lowest costs over reference starts and heads, per query window.
+
+    Args:
+        grouped: (M, k, g, G) view of the costs, starts past P padded with +inf.
+        seq: (M, k, P) the same costs.
+        top: K <= P.
+
+    Returns:
+        vals (k, K) ascending, start (k, K) long, head (k,) long of the best start.
+    """
+    n_heads, k, n_groups, size = grouped.shape
+    gmin = grouped.amin(-1).amin(0)  # [M, k, g] -> [k, g] best per group over heads
+    kk = min(top, n_groups)
+    if kk == 1:
+        grp = gmin.argmin(1, keepdim=True)  # [k, 1]
+    else:
+        grp = torch.topk(gmin, kk, dim=1, largest=False).indices.sort(dim=1).values  # [k, kk]
+    cand = grouped.gather(2, grp[None, :, :, None].expand(n_heads, k, kk, size))  # [M, k, kk, G]
+    cand = cand.amin(0).reshape(k, kk * size)  # [k, kk*G] best over heads
+    if top == 1:
+        vals, pos = cand.min(1, keepdim=True)  # first (lowest) start on ties
+    else:
+        vals, pos = torch.topk(cand, top, dim=1, largest=False)  # [k, K] ascending
+    start = grp.gather(1, pos // size) * size + pos % size  # [k, K]
+    at = seq.gather(2, start[None, :, :1].expand(n_heads, k, 1))  # [M, k, 1]
+    head = at.squeeze(2).argmin(0)  # [k]
+    return vals, start, head
+
+
 def _zscore_finite(x: torch.Tensor, eps: float = 1e-8) -> torch.Tensor:
     """Z-score over the last dim, ignoring +inf entries (which stay +inf)."""
     fin = torch.isfinite(x)
@@ -172,8 +264,9 @@ class SequenceMatcher(nn.Module):
         local_contrast_window: SeqSLAM local contrast window in reference frames, or None.
         speeds: slopes v of the matched lines (reference frames per query frame), e.g.
             [0.8, 0.9, 1.0, 1.1, 1.25]; None = equal speed (v = 1 only).
-        chunk_rows: query rows per chunk (memory bound: a chunk holds about
-            M x (chunk_rows + S) x R distances and a few sheared copies).
+        chunk_rows: query rows per chunk (memory bound: a chunk holds two work buffers of
+            about M x (chunk_rows + S) x R distances; 512 keeps them near cache size on
+            routes of a few thousand frames).
         top_k: reference frames kept in ``Match.ranked`` per query frame.
     """
 
@@ -229,6 +322,48 @@ class SequenceMatcher(nn.Module):
             dist = zscore_rows(dist)
         return dist
 
+    def _plain_distances(self) -> bool:
+        return self.local_contrast_window is None and not self.zscore_rows
+
+    def _chunk_sums(
+        self,
+        scale: ScaleEmbeddings,
+        w0: int,
+        n_out: int,
+        ws: _Workspace,
+        ref_aug: torch.Tensor | None,
+        width: int,
+    ) -> torch.Tensor:
+        """Equal-speed sequence costs of the windows starting at w0 .. w0 + n_out - 1.
+
+        Args:
+            scale: the scale's embeddings. w0: first window start. n_out: windows.
+            ws: work buffers. ref_aug: (M, R, E + 2) augmented references (plain
+                distances) or None (normalised distances via :meth:`distance_rows`).
+            width: buffer row length >= R (room for padding after the P starts).
+
+        Returns:
+            (M, n_out, P) view of ``ws``'s buffer (row stride ``width``), P = R - S + 1.
+        """
+        size, n_r = scale.size, scale.n_ref
+        have = n_out + size - 1  # query rows the windows cover
+        n = block_rows(n_out, size)
+        acc = _acc_dtype(scale.query.dtype)
+        buf, work = ws.get(scale.n_heads, n, width, acc, scale.query.device)
+        u = buf[:, :, :n_r]  # [M, n, R], row stride = width
+        if ref_aug is not None:
+            q_aug = augment_query(scale.query[:, w0 : w0 + have].to(acc))  # [M, have, E+2]
+            sq_dist_from_augmented(q_aug, ref_aug, out=u[:, :have])
+        else:
+            u[:, :have] = self.distance_rows(scale, slice(w0, w0 + have))
+        u[:, have:] = 0
+        return window_sums_(u, work[:, :, :n_r], size, n_out)
+
+    def _ref_aug(self, scale: ScaleEmbeddings) -> torch.Tensor | None:
+        if not self._plain_distances():
+            return None
+        return augment_ref(scale.ref.to(_acc_dtype(scale.ref.dtype)))  # [M, R, E+2]
+
     def window_costs(
         self, scale: ScaleEmbeddings, starts: torch.Tensor, *, normalise_windows: bool = False
     ) -> tuple[torch.Tensor, torch.Tensor]:
@@ -243,7 +378,7 @@ class SequenceMatcher(nn.Module):
         Returns:
             cost: (k, P) best cost over heads (and speeds), P = R - S + 1 without speeds,
                 R with speeds (+inf where a line leaves the reference).
-            choice: (k, P) long, ``head * V + speed_index`` of the best.
+            choice: (k, P) long, ``head * V + speed_index`` of the best (the lowest on ties).
         """
         size = scale.size
         w0, w1 = int(starts[0]), int(starts[-1])
@@ -256,18 +391,24 @@ class SequenceMatcher(nn.Module):
                 dist, size, self.speeds, first_row=w0, chunk_rows=max(w1 - w0 + 1, 1)
             )  # [M, V, n - S + 1, R]
             seq = seq.flatten(0, 1)  # [M*V, n - S + 1, R]
-        else:
-            # Windows of a chunk span (k - 1) stride + S <= k S rows (stride <= S), so
-            # contiguous rows are never more work than per-window blocks.
-            dist = self.distance_rows(scale, slice(w0, w1 + size))  # [M, n, R]
-            seq = sequence_cost(dist, size, chunk_rows=max(w1 - w0 + 1, 1))  # [M, n-S+1, P]
-        del dist
+            del dist
+            if not every:
+                seq = seq[:, rows]  # [M*V, k, P]
+            if normalise_windows:
+                seq = _zscore_finite(seq)
+            cost, choice = _best_over_heads(seq)
+            return cost, choice
+        # Windows of a chunk span (k - 1) stride + S <= k S rows (stride <= S), so
+        # contiguous rows are never more work than per-window blocks.
+        seq = self._chunk_sums(
+            scale, w0, w1 - w0 + 1, _Workspace(), self._ref_aug(scale), scale.n_ref
+        )  # [M, n - S + 1, P], a view of a work buffer we own
         if not every:
-            seq = seq[:, rows]  # [M*V, k, P]
+            seq = seq[:, rows]  # [M, k, P]
         if normalise_windows:
-            seq = _zscore_finite(seq)
-        cost, choice = seq.min(dim=0)  # best head (and speed): [k, P]
-        return cost, choice
+            seq = _zscore_rows_(seq)
+        cost, choice = _best_over_heads(seq)
+        return cost.to(scale.query.dtype), choice
 
     def windows_per_chunk(self) -> int:
         """Query windows per chunk, so that a chunk spans about ``chunk_rows`` query rows."""
@@ -319,22 +460,60 @@ class SequenceMatcher(nn.Module):
         cost = torch.full((n_win,), float("inf"), dtype=scale.query.dtype, device=dev)
         choice = torch.zeros(n_win, dtype=torch.long, device=dev)
         ranked_start = torch.full((n_win, top), -1, dtype=torch.long, device=dev)
-        per_chunk = self.windows_per_chunk()
-        for c0 in range(0, n_win, per_chunk):
-            st = starts[c0 : c0 + per_chunk]
-            wc, ch = self.window_costs(scale, st)  # [k, P]
-            vals, idx = torch.topk(wc, top, dim=1, largest=False)  # [k, top]
-            ok = torch.isfinite(vals)
-            ranked_start[c0 : c0 + st.numel()] = torch.where(ok, idx, -1)
-            ref_start[c0 : c0 + st.numel()] = torch.where(ok[:, 0], idx[:, 0], -1)
-            cost[c0 : c0 + st.numel()] = vals[:, 0]
-            choice[c0 : c0 + st.numel()] = ch.gather(1, idx[:, :1]).squeeze(1)
+        if self.speeds is None:
+            self._forward_equal_speed(scale, starts, top, ref_start, cost, choice, ranked_start)
+        else:
+            per_chunk = self.windows_per_chunk()
+            for c0 in range(0, n_win, per_chunk):
+                st = starts[c0 : c0 + per_chunk]
+                wc, ch = self.window_costs(scale, st)  # [k, P]
+                vals, idx = torch.topk(wc, top, dim=1, largest=False)  # [k, top]
+                ok = torch.isfinite(vals)
+                ranked_start[c0 : c0 + st.numel()] = torch.where(ok, idx, -1)
+                ref_start[c0 : c0 + st.numel()] = torch.where(ok[:, 0], idx[:, 0], -1)
+                cost[c0 : c0 + st.numel()] = vals[:, 0]
+                choice[c0 : c0 + st.numel()] = ch.gather(1, idx[:, :1]).squeeze(1)
         head, speed_i = choice // n_speed, choice % n_speed
         window_speed = speeds[speed_i]
         match = self.frame_match(
             starts, ref_start, cost, window_speed, size, n_q, n_r, ranked_start=ranked_start
         )
         return ScaleMatch(size, match, starts, ref_start, cost, head, window_speed.to(scale.query.dtype))
+
+    def _forward_equal_speed(
+        self,
+        scale: ScaleEmbeddings,
+        starts: torch.Tensor,
+        top: int,
+        ref_start: torch.Tensor,
+        cost: torch.Tensor,
+        choice: torch.Tensor,
+        ranked_start: torch.Tensor,
+    ) -> None:
+        """Fills the per-window results of :meth:`forward` (equal speed), chunk by chunk."""
+        size, n_r = scale.size, scale.n_ref
+        n_p = n_r - size + 1
+        n_groups = -(-n_p // GROUP)
+        width = max(n_r, n_groups * GROUP)  # room for +inf padding after the P starts
+        ws = _Workspace()
+        ref_aug = self._ref_aug(scale)
+        per_chunk = self.windows_per_chunk()
+        n_win = starts.numel()
+        for c0 in range(0, n_win, per_chunk):
+            k = min(per_chunk, n_win - c0)
+            w0 = c0 * self.stride  # starts are 0, stride, 2 stride, ...
+            n_out = (k - 1) * self.stride + 1
+            self._chunk_sums(scale, w0, n_out, ws, ref_aug, width)
+            rows = ws.view[:, : n_out : self.stride]  # [M, k, width] (a view)
+            rows[:, :, n_p : n_groups * GROUP] = float("inf")
+            grouped = rows[:, :, : n_groups * GROUP].unflatten(2, (n_groups, GROUP))  # [M,k,g,G]
+            vals, idx, head = _smallest_starts(grouped, rows[:, :, :n_p], top)
+            ok = torch.isfinite(vals)
+            sl = slice(c0, c0 + k)
+            ranked_start[sl] = torch.where(ok, idx, -1)
+            ref_start[sl] = torch.where(ok[:, 0], idx[:, 0], -1)
+            cost[sl] = vals[:, 0].to(cost.dtype)
+            choice[sl] = head
 
     def frame_match(
         self,

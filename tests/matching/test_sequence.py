@@ -35,17 +35,43 @@ def test_equals_double_loop_float64(q, r, length, chunk):
     torch.testing.assert_close(got, loop_sequence_cost(dist, length), rtol=0, atol=1e-12)
 
 
-@pytest.mark.parametrize("length", [1, 2, 17, 64, 133, 200])
-def test_long_lengths_non_square_float32(length):
+@pytest.mark.parametrize("length", [1, 2, 3, 5, 17, 64, 97, 133, 200])
+@pytest.mark.parametrize("chunk", [1, 64, 512])
+def test_lengths_up_to_200_non_square(length, chunk):
     g = torch.Generator().manual_seed(length)
-    dist = torch.rand(3, 230, 260, generator=g) * 4  # batched over 3 heads
-    got = sequence_cost(dist, length, chunk_rows=64)
-    assert got.shape == (3, 230 - length + 1, 260 - length + 1)
-    for h in range(3):
+    dist = torch.rand(2, 230, 261, dtype=torch.float64, generator=g) * 4  # batched over 2 heads
+    got = sequence_cost(dist, length, chunk_rows=chunk)
+    assert got.shape == (2, 230 - length + 1, 261 - length + 1)
+    for h in range(2):
+        torch.testing.assert_close(got[h], diagonal_reference(dist[h], length), rtol=0, atol=1e-11)
+    # float32: no term is ever subtracted, so |error| <= (S - 1) eps sum_t |d| per window.
+    got32 = sequence_cost(dist.float(), length, chunk_rows=chunk)
+    assert got32.dtype == torch.float32
+    for h in range(2):
         ref = diagonal_reference(dist[h], length)
-        # float32 bound: prefix sums run over <= chunk + length rows, values <= 4.
-        tol = 4 * (64 + length) * 4 * torch.finfo(torch.float32).eps
-        assert (got[h].double() - ref).abs().max().item() <= tol
+        bound = max(length - 1, 1) * torch.finfo(torch.float32).eps * ref + 1e-30
+        err = (got32[h].double() - ref).abs()
+        assert (err <= bound + ref * torch.finfo(torch.float32).eps).all(), err.max().item()
+
+
+def test_tall_and_wide_and_negative_values():
+    g = torch.Generator().manual_seed(7)
+    for q, r in [(300, 40), (40, 300), (96, 96)]:
+        dist = torch.randn(q, r, dtype=torch.float64, generator=g)  # z-scored costs are signed
+        for length in (1, 6, 39, 40):
+            torch.testing.assert_close(
+                sequence_cost(dist, length, chunk_rows=50), diagonal_reference(dist, length), rtol=0, atol=1e-11
+            )
+
+
+def test_half_precision_is_summed_in_float32():
+    g = torch.Generator().manual_seed(8)
+    dist = (torch.rand(200, 150, generator=g) * 8).half()
+    got = sequence_cost(dist, 96)
+    assert got.dtype == torch.float16
+    ref = diagonal_reference(dist.double(), 96)
+    # only the final cast rounds: half has 11 significant bits
+    assert ((got.double() - ref).abs() <= ref * 2**-10).all()
 
 
 def test_real_like_distances_same_argmins():
@@ -53,27 +79,31 @@ def test_real_like_distances_same_argmins():
     ref = torch.randn(300, 16, generator=g)
     query = ref[10:290] + 0.3 * torch.randn(280, 16, generator=g)
     dist = pairwise_sq_dist(query, ref)
-    got = sequence_cost(dist, 20).argmin(1)
-    want = diagonal_reference(dist, 20).argmin(1)
-    assert torch.equal(got, want)
+    for length in (6, 20, 96):
+        got = sequence_cost(dist, length).argmin(1)
+        want = diagonal_reference(dist, length).argmin(1)
+        assert torch.equal(got, want)
 
 
 def test_precision_long_route_float32():
-    # 5,000-frame route: our float32 result vs float64, and vs a naive single prefix sum.
+    # 5,000-frame route: float32 result vs float64, and vs a naive single prefix sum.
     g = torch.Generator().manual_seed(1)
     n, length = 5000, 50
     dist = torch.rand(n, 400, generator=g) * 100 + 1000  # large offset stresses prefix sums
     ref = diagonal_reference(dist, length)
     got = sequence_cost(dist, length)
     err = (got.double() - ref).abs().max().item()
-    # Naive: one float32 prefix sum down the whole main diagonal direction.
-    diag = torch.cumsum(dist[:, :1].squeeze(1), 0)  # a column stands in for a diagonal
+    # Naive: one float32 prefix sum down the whole route, differenced.
+    diag = torch.cumsum(dist[:, 0], 0)  # a column stands in for a diagonal
     naive = diag[length:] - diag[:-length]
     naive_ref = torch.cumsum(dist[:, 0].double(), 0)
     naive_err = (naive.double() - (naive_ref[length:] - naive_ref[:-length])).abs().max().item()
     eps = torch.finfo(torch.float32).eps
-    assert err <= (512 + length) * 1100 * eps  # ~ 0.037 on sums of ~55,000
-    assert err < naive_err / 4, (err, naive_err)  # chunking does beat one long prefix
+    # Bound independent of the route length and the chunking: (S - 1) eps * window sum.
+    assert err <= (length - 1) * eps * ref.max().item()  # ~0.3 on sums of ~55,000
+    assert err < naive_err / 10, (err, naive_err)  # 0.024 vs 0.47
+    # and the same at the end of the route as at its start
+    assert (got[-100:].double() - ref[-100:]).abs().max().item() <= (length - 1) * eps * ref.max().item()
 
 
 def test_speeds_equal_plain_loop_and_unit_speed():
@@ -112,7 +142,7 @@ def test_bad_inputs():
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
 def test_cuda_equals_cpu():
     dist = torch.rand(2, 700, 650)
-    for length in (1, 8, 96):
+    for length in (1, 8, 96, 200):
         cpu = sequence_cost(dist, length, chunk_rows=256)
         gpu = sequence_cost(dist.cuda(), length, chunk_rows=256)
         assert gpu.device.type == "cuda"

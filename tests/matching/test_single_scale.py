@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 import torch
 
+from mspr_torch.match import Match
 from mspr_torch.matching import (
     ScaleEmbeddings,
     SequenceMatcher,
@@ -14,7 +15,6 @@ from mspr_torch.matching import (
     resample_by_distance,
     zscore_rows,
 )
-from mspr_torch.match import Match
 
 
 def test_pairwise_sq_dist_matches_cdist_batched():
@@ -118,3 +118,92 @@ def test_bad_arguments():
         SequenceMatcher(anchor="start")
     with pytest.raises(ValueError, match="size"):
         ScaleEmbeddings(20, torch.randn(10, 3), torch.randn(12, 3))
+
+
+def _reference_window_costs(query, ref, size):
+    """(M, Q', P) float64 window costs from an explicit loop over window frames t."""
+    d = torch.cdist(query.double(), ref.double()) ** 2  # [M, Q, R]
+    n_q, n_r = d.shape[1:]
+    out = torch.zeros(d.shape[0], n_q - size + 1, n_r - size + 1, dtype=torch.float64)
+    for t in range(size):
+        out += d[:, t : t + n_q - size + 1, t : t + n_r - size + 1]
+    return out
+
+
+@pytest.mark.parametrize("size,n_r,top_k,chunk", [(6, 200, 1, 512), (12, 150, 5, 37), (40, 90, 3, 8),
+                                                   (3, 70, 80, 512), (1, 64, 2, 16)])
+def test_argmins_and_ranking_equal_reference(size, n_r, top_k, chunk):
+    # P below, at and above the argmin group size; chunks smaller and larger than S.
+    g = torch.Generator().manual_seed(size)
+    ref = torch.randn(3, n_r, 8, generator=g)
+    query = ref[:, 5 : n_r - 5] + 0.4 * torch.randn(3, n_r - 10, 8, generator=g)
+    out = SequenceMatcher(chunk_rows=chunk, top_k=top_k)(ScaleEmbeddings(size, query, ref))
+    want = _reference_window_costs(query, ref, size)  # [M, K, P]
+    best, head = want.min(0)  # [K, P]
+    vals, idx = torch.topk(best, min(top_k, best.shape[1]), dim=1, largest=False)
+    assert torch.equal(out.ref_start, idx[:, 0])
+    assert torch.equal(out.head, head.gather(1, idx[:, :1]).squeeze(1))
+    torch.testing.assert_close(out.cost.double(), vals[:, 0], rtol=1e-5, atol=1e-4)
+    k = out.window_start + size - 1  # anchor "end": frame served by each window
+    assert torch.equal(out.match.ranked[k] - (size - 1), idx)
+
+
+@pytest.mark.parametrize("normalise", [False, True])
+@pytest.mark.parametrize("zscore", [False, True])
+def test_window_costs_equal_reference(normalise, zscore):
+    g = torch.Generator().manual_seed(4)
+    ref = torch.randn(4, 120, 6, generator=g, dtype=torch.float64)
+    query = ref[:, 4:104] + 0.5 * torch.randn(4, 100, 6, generator=g, dtype=torch.float64)
+    size = 9
+    mt = SequenceMatcher(zscore_rows=zscore, stride=3)
+    scale = ScaleEmbeddings(size, query, ref)
+    for starts in (torch.arange(10, 40, 3), torch.tensor([0, 1, 5, 30, 91])):
+        cost, choice = mt.window_costs(scale, starts, normalise_windows=normalise)
+        d = pairwise_sq_dist(query, ref)
+        if zscore:
+            d = zscore_rows(d)
+        want = torch.zeros(4, starts.numel(), 120 - size + 1, dtype=torch.float64)
+        for i, w in enumerate(starts.tolist()):
+            for t in range(size):
+                want[:, i] += d[:, w + t, t : t + 120 - size + 1]
+        if normalise:
+            want = (want - want.mean(-1, keepdim=True)) / want.std(-1, unbiased=False, keepdim=True)
+        best, head = want.min(0)
+        torch.testing.assert_close(cost, best, rtol=1e-9, atol=1e-9)
+        assert torch.equal(choice, head)
+
+
+def test_float32_matcher_same_argmins_as_float64():
+    # A 1,500-frame route, 4 heads, S = 96: float32 sums pick the float64 argmins.
+    g = torch.Generator().manual_seed(5)
+    ref = torch.randn(4, 1500, 32, generator=g, dtype=torch.float64) * 3 + 10
+    query = ref[:, 20:1220] + 1.5 * torch.randn(4, 1200, 32, generator=g, dtype=torch.float64)
+    for size in (6, 96):
+        r64 = SequenceMatcher()(ScaleEmbeddings(size, query, ref))
+        r32 = SequenceMatcher()(ScaleEmbeddings(size, query.float(), ref.float()))
+        assert torch.equal(r32.ref_start, r64.ref_start)
+        # dominated by the float32 expansion |q|^2 + |r|^2 - 2 q.r of large-norm embeddings
+        torch.testing.assert_close(r32.cost.double(), r64.cost, rtol=1e-4, atol=0)
+
+
+def test_pairwise_sq_dist_float32_and_clamped():
+    g = torch.Generator().manual_seed(6)
+    q = torch.randn(2, 50, 64, generator=g) * 4
+    r = torch.cat([q[:, :10], torch.randn(2, 40, 64, generator=g)], dim=1)  # exact duplicates
+    got = pairwise_sq_dist(q, r)
+    want = torch.cdist(q.double(), r.double()) ** 2
+    assert (got >= 0).all()
+    torch.testing.assert_close(got.double(), want, rtol=1e-5, atol=64 * 2e-7 * 32 * 4)
+
+
+@pytest.mark.gpu
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
+def test_matcher_cuda_equals_cpu():
+    g = torch.Generator().manual_seed(9)
+    ref = torch.randn(4, 900, 64, generator=g)
+    query = ref[:, 30:830] + 0.5 * torch.randn(4, 800, 64, generator=g)
+    for size in (6, 96):
+        cpu = SequenceMatcher(top_k=5)(ScaleEmbeddings(size, query, ref))
+        gpu = SequenceMatcher(top_k=5)(ScaleEmbeddings(size, query.cuda(), ref.cuda()))
+        assert torch.equal(gpu.ref_start.cpu(), cpu.ref_start)
+        torch.testing.assert_close(gpu.cost.cpu(), cpu.cost, rtol=1e-5, atol=1e-3)
