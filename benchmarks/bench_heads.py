@@ -16,6 +16,8 @@ the held-out accuracy before and after training.
 from __future__ import annotations
 
 import argparse
+import csv
+import json
 import logging
 import resource
 import sys
@@ -50,6 +52,9 @@ def main() -> None:
     ap.add_argument("--batch-size", type=int, default=2048)
     ap.add_argument("--patience", type=int, default=3)
     ap.add_argument("--lr", type=float, default=1e-2)
+    ap.add_argument("--max-candidates", type=int, default=64, help="impostor candidates K; 0: dense every step")
+    ap.add_argument("--candidate-slack", type=float, default=1.0)
+    ap.add_argument("--refresh-every", type=int, default=1, help="epochs between dense impostor searches")
     args = ap.parse_args()
     logging.basicConfig(level=logging.WARNING)
 
@@ -76,22 +81,30 @@ def main() -> None:
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory() as out:
         bank = train_heads(
-            x, tilings, output_dir=out, loss=LMNNLoss(k_targets=3), lr=args.lr,
+            x, tilings, output_dir=out, loss=LMNNLoss(
+                k_targets=3, max_candidates=args.max_candidates or None,
+                candidate_slack=args.candidate_slack, refresh_every=args.refresh_every), lr=args.lr,
             batch_size=args.batch_size, patience=args.patience, resume=False,
             trainer={"accelerator": "gpu" if device.type == "cuda" else "cpu",
                      "max_epochs": max_epochs, "enable_progress_bar": False,
                      "enable_model_summary": False},
         )
-        import json
-
         done = json.loads((Path(out) / "heads_done.json").read_text())
+        metrics = list(csv.DictReader(open(Path(out) / "logs" / "version_0" / "metrics.csv")))
     total = time.perf_counter() - t0
     _, py_peak = tracemalloc.get_traced_memory()
     tracemalloc.stop()
     epochs = done["epochs"]
     print(f"problem: {n} frames x {p}-d, {bank.n_heads} heads, batch {args.batch_size}, device {device}")
     print(f"epochs: {epochs} (early stopped: {done['early_stopped']}), steps: {done['global_step']}")
-    print(f"total: {total:.1f} s, per epoch: {total / max(1, epochs):.2f} s")
+    print(f"total: {total:.1f} s, per epoch: {total / max(1, epochs):.2f} s "
+          f"(including validation and impostor searches)")
+    missed = [float(r["train/impostors_missed_previous"]) for r in metrics if r.get("train/impostors_missed_previous")]
+    cands = [int(float(r["train/candidates"])) for r in metrics if r.get("train/candidates")]
+    if cands:
+        print(f"impostor searches: {len(cands)}, K per search: {cands}")
+        print(f"active hinge terms missed by the previous set, per search: "
+              f"{', '.join(f'{m:.2e}' for m in missed)}")
     print(f"held-out 1-NN place-field accuracy: euclidean {acc0:.4f} -> trained {heldout(bank):.4f}")
     rss_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     print(f"peak memory: RSS {rss_mb:.0f} MiB, tracemalloc (Python objects) {py_peak / 2**20:.1f} MiB")

@@ -9,11 +9,17 @@ loss:
   margin: 1.0          # hinge margin, squared-distance units of the (PCA) features
   push_weight: 0.5     # mu: pull weighted (1 - mu), push mu (Weinberger et al. 2005)
   max_chunk_elements: 16777216   # size of one (H, anchors, N) block of the impostor search
+  # Active set (Weinberger & Saul 2009): impostors within (1 + slack)(max_j d(i,j) + margin),
+  # searched densely on the current metric every refresh_every epochs; steps use only these.
+  # Exact while no active impostor is missed (logged: train/impostors_missed*). null: dense every step.
+  max_candidates: 64   # cap K per (head, frame)
+  candidate_slack: 0.5 # relative extra radius (covers distances scaling by up to sqrt(1.5) between searches)
+  refresh_every: 1     # epochs between dense searches
 optimizer:
   _target_: torch.optim.Adam
   _partial_: true      # params come from the head bank
   lr: 0.01
-batch_size: 1024       # anchor frames per step, each against all training frames; null: full batch
+batch_size: 256        # anchor frames per step (several steps per epoch even on short routes); null: full batch
 val_every: 5           # every 5th reference frame held out (20 %) for early stopping
 val_knn_k: 1           # validation: k-NN place-field accuracy of held-out frames
 patience: 5            # epochs without val/knn_acc improvement before stopping

@@ -1,9 +1,9 @@
 """Batches of anchor frames for :class:`~mspr_torch.training.module.HeadTrainer`.
 
 Training batches are (A,) index tensors into the training frames: each step
-evaluates the LMNN terms of A anchors against *all* training frames, so
-impostors are searched exactly on the current metric while an epoch still makes
-several optimizer steps. Validation has one dummy batch: the module evaluates
+evaluates the LMNN terms of A anchors against all training frames (or their
+impostor candidates, see :mod:`mspr_torch.heads.lmnn`), so an epoch makes several
+optimizer steps. Validation has one dummy batch: the module evaluates
 all held-out frames at once.
 """
 
@@ -45,7 +45,7 @@ class AnchorDataModule(L.LightningDataModule):
         seed: seed of the shuffling generator.
     """
 
-    def __init__(self, n_anchors: int, batch_size: int | None = 1024, seed: int = 0) -> None:
+    def __init__(self, n_anchors: int, batch_size: int | None = 256, seed: int = 0) -> None:
         super().__init__()
         if n_anchors < 1:
             raise ValueError(f"n_anchors must be >= 1, got {n_anchors}")

@@ -14,6 +14,15 @@ every run. The validation criterion is place recognition at the frame level: the
 k-NN accuracy of held-out frames, i.e. whether their nearest training frames under
 the current metric belong to the same place field, averaged over heads
 (``val/knn_acc``), plus one value per head (``val/knn_acc/<key>``).
+
+Impostor candidates: with ``loss.max_candidates`` set, the impostors of every
+(head, training frame) are searched densely on the current metric at the start
+and every ``loss.refresh_every`` epochs (:meth:`LMNNLoss.find_candidates`), and
+steps evaluate hinges only on them (see :mod:`mspr_torch.heads.lmnn`). Each search
+logs ``train/candidates`` (K), ``train/impostors_missed`` (active hinge terms the
+new set lacks, 0 unless the cap was hit) and ``train/impostors_missed_previous``
+(terms the set used until then lacked), as fractions of the active terms. The
+metric of the latest search is checkpointed, so a resumed run rebuilds the same set.
 """
 
 from __future__ import annotations
@@ -25,8 +34,7 @@ import lightning as L
 import torch
 
 from mspr_torch.heads.bank import HeadBank
-from mspr_torch.heads.lmnn import LMNNLoss, select_target_neighbours
-from mspr_torch.heads.mahalanobis import pairwise_sq_dist
+from mspr_torch.heads.lmnn import ImpostorCandidates, LMNNLoss, select_target_neighbours
 from mspr_torch.scales import Tiling
 
 log = logging.getLogger(__name__)
@@ -65,13 +73,15 @@ def knn_accuracy(
 ) -> torch.Tensor:
     """Per-head k-NN classification accuracy of query frames against labelled references.
 
-    The predicted field is the majority label among the k nearest references (ties
+    Queries are processed in chunks, one batched matrix product over all heads per
+    chunk ((H, A, R) scores, A = ``max_chunk_elements // (H R)``). The predicted field is the majority label among the k nearest references (ties
     go to the label whose neighbours rank higher).
 
     Args:
         query_emb: (H, Q, E).  ref_emb: (H, R, E).
         query_labels: (H, Q) long.  ref_labels: (H, R) long.
         k: neighbours voting.
+        max_chunk_elements: size of one (H, A, R) block.
 
     Returns:
         (H,) float accuracy in [0, 1].
@@ -89,8 +99,11 @@ def knn_accuracy(
     rows = max(1, max_chunk_elements // max(1, h * r))
     # rank weights 1 + eps * (k - rank): counts decide, earlier ranks break ties
     w = 1.0 + 1e-3 * torch.arange(k, 0, -1, device=query_emb.device, dtype=query_emb.dtype) / k
+    sq_r = (ref_emb * ref_emb).sum(-1).unsqueeze(1)  # (H, 1, R)
+    ref_t = ref_emb.transpose(1, 2)  # (H, E, R)
     for s in range(0, q, rows):
-        d = pairwise_sq_dist(query_emb[:, s : s + rows], ref_emb)  # (H, A, R)
+        # |q|^2 is constant along a row and does not change its ranking: |r|^2 - 2 q.r
+        d = torch.baddbmm(sq_r, query_emb[:, s : s + rows], ref_t, alpha=-2.0)  # (H, A, R)
         nn_idx = d.topk(k, dim=2, largest=False).indices  # (H, A, k)
         nn_lab = ref_labels.gather(1, nn_idx.reshape(h, -1)).reshape(nn_idx.shape)  # (H, A, k)
         votes = query_emb.new_zeros(h, nn_idx.shape[1], n_labels)
@@ -159,6 +172,10 @@ class HeadTrainer(L.LightningModule):
         self.register_buffer("train_labels", labels[:, train_idx].clone(), persistent=False)
         self.register_buffer("val_labels", labels[:, val_idx].clone(), persistent=False)
         self.register_buffer("targets", torch.empty(0, dtype=torch.long), persistent=False)
+        self.register_buffer("candidates", torch.empty(0, dtype=torch.long), persistent=False)
+        self._candidate_epoch = -1  # epoch of the latest candidate search
+        self._candidate_L: torch.Tensor | None = None  # (H, E, P) metric of that search
+        self._train_emb_cache: tuple[int, torch.Tensor] | None = None  # (global_step, (H, N, E))
 
     @property
     def n_train(self) -> int:
@@ -169,25 +186,76 @@ class HeadTrainer(L.LightningModule):
         # Target neighbours are fixed once, in the input space (Euclidean on features).
         k = getattr(self.loss, "k_targets", 3)
         self.targets = select_target_neighbours(self.train_x, self.train_labels, k)
+        if self._candidate_L is not None:  # resumed: the set in use when the checkpoint was written
+            with torch.no_grad():
+                emb = torch.einsum("np,hep->hne", self.train_x, self._candidate_L.to(self.train_x))
+            self._set_candidates(self.loss.find_candidates(emb, self.train_labels, self.targets),
+                                 self._candidate_epoch, log_it=False)
         if self.global_step == 0:
             acc = self.heldout_accuracy()
             log.info("held-out %d-NN place-field accuracy at start: %.4f (mean over %d heads)",
                      self.hparams.val_knn_k, float(acc.mean()), len(acc))
 
+    @property
+    def uses_candidates(self) -> bool:
+        """Whether steps evaluate hinges on impostor candidates (``loss.max_candidates`` set)."""
+        return getattr(self.loss, "max_candidates", None) is not None
+
+    def _refresh_due(self, epoch: int) -> bool:
+        every = getattr(self.loss, "refresh_every", 1)
+        return self._candidate_epoch < 0 or epoch - self._candidate_epoch >= every
+
+    def _train_embedding(self) -> torch.Tensor:
+        """(H, N, E) training-frame embeddings on the current metric, without a graph."""
+        if self._train_emb_cache is not None and self._train_emb_cache[0] == self.global_step:
+            return self._train_emb_cache[1]
+        with torch.no_grad():
+            return self.bank.embed(self.train_x)
+
+    def _set_candidates(self, found: ImpostorCandidates, epoch: int, log_it: bool = True) -> None:
+        self.candidates = found.index
+        self._candidate_epoch = epoch
+        self._candidate_L = self.bank.L.detach().clone()
+        if not log_it:
+            return
+        active = max(1, found.n_active)
+        stats = {"train/candidates": float(found.index.shape[-1]),
+                 "train/impostors_missed": found.n_missed / active}
+        if found.n_missed_previous is not None:
+            stats["train/impostors_missed_previous"] = found.n_missed_previous / active
+        self.log_dict(stats, on_step=False, on_epoch=True, batch_size=1)
+        log.info("epoch %d: impostor candidates K=%d, %d active hinge terms, missed %d (cap hit "
+                 "in %d rows), missed by the previous set %s", epoch, found.index.shape[-1],
+                 found.n_active, found.n_missed, found.n_overflow, found.n_missed_previous)
+
+    def on_train_epoch_start(self) -> None:
+        if self.uses_candidates and self._refresh_due(self.current_epoch):
+            previous = self.candidates if self.candidates.numel() else None
+            found = self.loss.find_candidates(self._train_embedding(), self.train_labels, self.targets,
+                                              previous=previous)
+            self._set_candidates(found, self.current_epoch)
+        self._train_emb_cache = None
+
     def heldout_accuracy(self) -> torch.Tensor:
         """(H,) k-NN accuracy of the held-out frames under the current metrics."""
-        return knn_accuracy(
-            self.bank.embed(self.val_x),
-            self.bank.embed(self.train_x),
-            self.val_labels,
-            self.train_labels,
-            k=self.hparams.val_knn_k,
-        )
+        with torch.no_grad():
+            train_emb = self.bank.embed(self.train_x)
+            if self.uses_candidates and self._refresh_due(self.current_epoch + 1):
+                self._train_emb_cache = (self.global_step, train_emb)  # reused by the next search
+            return knn_accuracy(
+                self.bank.embed(self.val_x),
+                train_emb,
+                self.val_labels,
+                self.train_labels,
+                k=self.hparams.val_knn_k,
+            )
 
     def training_step(self, batch: Any, batch_idx: int) -> torch.Tensor:
         anchors = batch[0] if isinstance(batch, (list, tuple)) else batch  # (A,) training-frame indices
         emb = self.bank.embed(self.train_x)  # (H, N, E)
-        per_head = self.loss.per_head(emb, self.train_labels, self.targets, anchors=anchors)
+        candidates = self.candidates if self.uses_candidates else None
+        per_head = self.loss.per_head(emb, self.train_labels, self.targets, anchors=anchors,
+                                      candidates=candidates)
         loss = per_head.mean()
         self.log("train/loss", loss, prog_bar=True, on_step=False, on_epoch=True,
                  batch_size=anchors.numel())
@@ -225,6 +293,8 @@ class HeadTrainer(L.LightningModule):
 
     def on_save_checkpoint(self, checkpoint: dict[str, Any]) -> None:
         checkpoint["mspr_heads"] = self.checkpoint_meta()
+        if self._candidate_L is not None:
+            checkpoint["mspr_candidates"] = {"epoch": self._candidate_epoch, "L": self._candidate_L.cpu()}
 
     def on_load_checkpoint(self, checkpoint: dict[str, Any]) -> None:
         meta = checkpoint.get("mspr_heads")
@@ -244,6 +314,10 @@ class HeadTrainer(L.LightningModule):
             )
         if not self.extra_state:  # extra state given for this run wins over the stored one
             self.extra_state = dict(meta.get("extra_state") or {})
+        cand = checkpoint.get("mspr_candidates")
+        if cand is not None:
+            self._candidate_epoch = int(cand["epoch"])
+            self._candidate_L = cand["L"]
 
 
 def _loss_hparams(loss: torch.nn.Module) -> dict[str, Any]:

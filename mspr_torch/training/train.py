@@ -168,7 +168,7 @@ def train_heads(
     optimizer: Callable[[Iterable[torch.nn.Parameter]], torch.optim.Optimizer] | None = None,
     lr: float = 1e-2,
     trainer: Mapping[str, Any] | None = None,
-    batch_size: int | None = 1024,
+    batch_size: int | None = 256,
     val_every: int = 5,
     val_knn_k: int = 1,
     patience: int = 5,
@@ -190,8 +190,8 @@ def train_heads(
         lr: learning rate of the default Adam.
         trainer: Lightning ``Trainer`` keyword arguments overriding :data:`TRAINER_DEFAULTS`
             (accelerator, devices, max_epochs, precision, ...).
-        batch_size: anchor frames per step (each against all training frames); None for
-            full batch.
+        batch_size: anchor frames per step (each against all training frames, or their
+            impostor candidates); None for full batch.
         val_every: every ``val_every``-th frame is held out (5 -> 20 %).
         val_knn_k: k of the validation k-NN accuracy.
         patience: epochs without improvement of ``val/knn_acc`` before stopping.

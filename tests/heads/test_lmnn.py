@@ -1,11 +1,11 @@
-"""LMNN loss against a plain triple loop; target selection; gradients; batching over heads."""
+"""LMNN loss against a plain triple loop; target and impostor-candidate selection; gradients."""
 
 from __future__ import annotations
 
 import pytest
 import torch
 
-from mspr_torch.heads import HeadBank, LMNNLoss, select_target_neighbours
+from mspr_torch.heads import HeadBank, LMNNLoss, select_impostor_candidates, select_target_neighbours
 from mspr_torch.scales import Scale
 
 
@@ -137,3 +137,101 @@ def test_bad_shapes():
         loss_fn(torch.randn(2, 5, 3), torch.zeros(3, 5, dtype=torch.long))
     with pytest.raises(ValueError, match="push_weight"):
         LMNNLoss(push_weight=1.5)
+
+
+def _all_impostors(labels):
+    """(H, N, N) every differently-labelled frame as a candidate, -1 elsewhere."""
+    n = labels.shape[-1]
+    cand = torch.arange(n).expand(*labels.shape, n).clone()
+    cand[labels[..., :, None] == labels[..., None, :]] = -1
+    return cand
+
+
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+def test_all_frames_as_candidates_equal_dense_and_loop(dtype):
+    g = torch.Generator().manual_seed(4)
+    x = torch.randn(14, 4, generator=g, dtype=torch.float64)
+    labels = torch.tensor([0, 0, 0, 1, 1, 1, 1, 2, 2, 3, 3, 3, 3, 3])
+    targets = select_target_neighbours(x, labels, 3)
+    anchors = torch.tensor([0, 5, 13, 8, 2])
+    loss_fn = LMNNLoss(3, margin=2.0, push_weight=0.4, max_chunk_elements=200)  # chunks of 2 anchors
+    e_ref = x.clone().requires_grad_(True)
+    ref = loop_loss(e_ref, labels, targets, 2.0, 0.4, anchors=anchors)
+    ref.backward()
+    tol = 1e-10 if dtype == torch.float64 else 1e-4
+    grads = []
+    for cand in (None, _all_impostors(labels)):
+        emb = x.to(dtype).clone().requires_grad_(True)
+        got = loss_fn(emb, labels, targets, anchors=anchors, candidates=cand)
+        got.backward()
+        assert got.item() == pytest.approx(ref.item(), rel=tol)
+        torch.testing.assert_close(emb.grad.double(), e_ref.grad, rtol=tol, atol=tol)
+        grads.append(emb.grad)
+    assert ref.item() > 0 and grads[1].abs().sum() > 0
+
+
+def test_candidate_search_matches_loop():
+    g = torch.Generator().manual_seed(5)
+    x = torch.randn(20, 3, generator=g, dtype=torch.float64)
+    labels = torch.arange(20) // 4
+    targets = select_target_neighbours(x, labels, 2)
+    margin, slack = 1.0, 0.5
+    found = select_impostor_candidates(x, labels, targets, margin, slack, max_candidates=20,
+                                       max_chunk_elements=30)
+    d = torch.cdist(x, x) ** 2
+    n_active = 0
+    for i in range(20):
+        thr = (max(d[i, j] for j in targets[i].tolist()) + margin) * (1 + slack)
+        want = sorted((d[i, l].item(), l) for l in range(20) if labels[l] != labels[i] and d[i, l] < thr)
+        got = [l for l in found.index[i].tolist() if l >= 0]
+        assert got == [l for _, l in want]  # all impostors in the radius, nearest first
+        n_active += sum(int(d[i, l] < d[i, j] + margin) for j in targets[i].tolist()
+                        for l in range(20) if labels[l] != labels[i])
+    assert found.n_active == n_active > 0 and found.n_missed == 0 and found.n_overflow == 0
+    # a cap of 2 keeps the 2 nearest and counts the active terms it loses
+    capped = select_impostor_candidates(x, labels, targets, margin, slack, max_candidates=2)
+    assert capped.index.shape == (20, 2)
+    assert torch.equal(capped.index, found.index[:, :2])
+    assert capped.n_overflow > 0 and 0 < capped.n_missed < n_active
+    # staleness: the capped set judged as "previous" misses exactly what it misses now
+    again = select_impostor_candidates(x, labels, targets, margin, slack, 20, previous=capped.index)
+    assert again.n_missed_previous == capped.n_missed
+
+
+def test_candidate_loss_equals_dense_at_refresh_on_a_route():
+    # A traverse-like problem (random walk + noise, mean adjacent squared step 1, fields of
+    # 6 and 12 frames) on a metric moved away from the start, as during training.
+    g = torch.Generator().manual_seed(6)
+    n, p = 240, 10
+    x = torch.cumsum(0.3 * torch.randn(n, p, generator=g), 0) + 0.5 * torch.randn(n, p, generator=g)
+    x = (x / (x[1:] - x[:-1]).pow(2).sum(1).mean().sqrt()).double()
+    labels = torch.stack([torch.arange(n) // 6, (torch.arange(n) + 3) // 6, torch.arange(n) // 12])
+    bank = HeadBank([Scale(6, 2), Scale(12, 1)], in_dim=p).double()
+    with torch.no_grad():
+        bank.L.add_(0.15 * torch.randn(bank.L.shape, generator=g, dtype=torch.float64))
+    targets = select_target_neighbours(x, labels, 3)
+    loss_fn = LMNNLoss(3, margin=1.0, max_candidates=64, candidate_slack=1.0)
+    emb = bank.embed(x).detach()
+    found = loss_fn.find_candidates(emb, labels, targets)
+    assert found.n_active > 0 and found.n_missed == 0
+    assert (found.index >= 0).sum(-1).double().mean() < n / 4  # far fewer than all frames
+    anchors = torch.randperm(n, generator=g)[:100]
+    e_dense, e_cand = emb.clone().requires_grad_(True), emb.clone().requires_grad_(True)
+    dense = loss_fn.per_head(e_dense, labels, targets, anchors=anchors)
+    cand = loss_fn.per_head(e_cand, labels, targets, anchors=anchors, candidates=found.index)
+    dense.sum().backward()
+    cand.sum().backward()
+    torch.testing.assert_close(cand, dense, rtol=1e-12, atol=1e-12)
+    torch.testing.assert_close(e_cand.grad, e_dense.grad, rtol=1e-10, atol=1e-12)
+    # without slack the set still holds every active impostor at the search itself
+    tight = select_impostor_candidates(emb, labels, targets, 1.0, 0.0, 64)
+    assert tight.n_missed == 0 and tight.index.shape[-1] <= found.index.shape[-1]
+
+
+def test_candidate_arguments_are_checked():
+    with pytest.raises(ValueError, match="max_candidates"):
+        LMNNLoss(max_candidates=0)
+    with pytest.raises(ValueError, match="refresh_every"):
+        LMNNLoss(refresh_every=0)
+    with pytest.raises(ValueError, match="candidates must be"):
+        LMNNLoss()(torch.randn(5, 2), torch.zeros(5, dtype=torch.long), candidates=torch.zeros(4, 2, dtype=torch.long))

@@ -122,3 +122,24 @@ def test_module_rejects_mismatched_tilings(problem):
 
     with pytest.raises(ValueError, match="do not match"):
         HeadTrainer(bank, LMNNLoss(), x, tilings)
+
+
+def test_candidate_training_follows_the_dense_objective(problem, tmp_path):
+    # Impostor candidates refreshed every epoch (slack 0.5) and the dense search every step
+    # optimise the same loss here: same heads after 4 epochs, and no active term missed.
+    x, tilings = problem
+    from mspr_torch.heads import LMNNLoss
+
+    kw = dict(batch_size=40, seed=1, patience=100, resume=False,
+              trainer={**QUIET, "max_epochs": 4, "precision": "64-true"})  # float64: no rounding noise
+    dense = train_heads(x, tilings, output_dir=tmp_path / "d", loss=LMNNLoss(max_candidates=None), **kw)
+    cand = train_heads(x, tilings, output_dir=tmp_path / "c",
+                       loss=LMNNLoss(max_candidates=64, candidate_slack=0.5, refresh_every=1), **kw)
+    assert not torch.allclose(dense.L, HeadBank([Scale(6, 2), Scale(12, 2)], in_dim=8).L)
+    torch.testing.assert_close(cand.L, dense.L, rtol=1e-9, atol=1e-10)
+    import csv
+
+    rows = list(csv.DictReader(open(tmp_path / "c" / "logs" / "version_0" / "metrics.csv")))
+    missed = [float(r["train/impostors_missed_previous"]) for r in rows if r.get("train/impostors_missed_previous")]
+    assert len(missed) == 3 and max(missed) == 0.0  # searches at epochs 1..3 found nothing new
+    assert all(float(r["train/impostors_missed"]) == 0.0 for r in rows if r.get("train/impostors_missed"))
