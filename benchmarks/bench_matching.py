@@ -74,6 +74,35 @@ def plain_loop(scales: list[ScaleEmbeddings], heads: int | None = None) -> None:
             out.argmin(1)
 
 
+def double_loop(dist: torch.Tensor, length: int) -> torch.Tensor:
+    """The definition itself: out[q, p] = sum_t dist[q + t, p + t], one (q, p) at a time."""
+    n_q, n_r = dist.shape
+    d = dist.tolist()
+    out = [[0.0] * (n_r - length + 1) for _ in range(n_q - length + 1)]
+    for q in range(n_q - length + 1):
+        for p in range(n_r - length + 1):
+            out[q][p] = sum(d[q + t][p + t] for t in range(length))
+    return torch.tensor(out)
+
+
+def bench_double_loop(n_small: int, n: int, dim: int, t_fast: float) -> None:
+    """Time the literal double loop on a small route and scale it by Q'.R'.S to n x n, 20 heads."""
+    g = torch.Generator().manual_seed(3)
+    q, r = torch.randn(n_small, dim, generator=g), torch.randn(n_small, dim, generator=g)
+    dist = pairwise_sq_dist(q, r)
+    total = 0.0
+    for size in (s for s in SIZES if s < n_small):
+        t0 = time.perf_counter()
+        double_loop(dist, size)
+        elapsed = time.perf_counter() - t0
+        work_small = (n_small - size + 1) ** 2 * size
+        work_full = (n - size + 1) ** 2 * size
+        total += 4 * elapsed * work_full / work_small
+    print(f"(1b) literal Python double loop over (q, p, t) on {n_small} x {n_small}, scaled by "
+          f"Q'.R'.S to {n} x {n} x 20 heads (distances excluded): {total:.0f} s -> "
+          f"{total / t_fast:.0f}x slower than the batched matcher")
+
+
 def run_all(scales: list[ScaleEmbeddings], matcher: SequenceMatcher) -> None:
     for sc in scales:
         matcher(sc)
@@ -90,6 +119,7 @@ def bench_recognition(n: int, dim: int, dev: torch.device, repeat: int) -> None:
           f"{t_fast:.2f} s (top_k=1), {t_top5:.2f} s (top_k=5); plain loop {per_head:.2f} s "
           f"for one head per scale at the same size, x4 heads = {t_loop:.1f} s -> "
           f"{t_loop / t_fast:.1f}x faster")
+    return t_fast
 
 
 def bench_distances(n: int, dim: int, dev: torch.device, repeat: int) -> None:
@@ -158,7 +188,8 @@ def main() -> None:
           f"torch threads={torch.get_num_threads()}, torch {torch.__version__}, device {dev}"
           + (f" ({torch.cuda.get_device_name(dev)})" if dev.type == "cuda" else ""))
     for dim in args.dim:
-        bench_recognition(n_main, dim, dev, args.repeat)
+        t_fast = bench_recognition(n_main, dim, dev, args.repeat)
+        bench_double_loop(120 if not args.quick else 60, n_main, dim, t_fast)
     for dim in args.dim:
         bench_distances(n_main, dim, dev, args.repeat)
     if not args.skip_memory:
