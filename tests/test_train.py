@@ -13,6 +13,8 @@ import mspr_torch.run as run
 from mspr_torch.paths import PROJECT_ROOT
 from tests.helpers import FAST, compose_config
 
+MS_GP_R100P_FLOOR = 0.65
+MS_GP_AUC_FLOOR = 0.85
 REQUIRED_METHOD_KEYS = {"recall_at_100p", "auc", "ap", "recall_at_1", "n_queries", "n_with_ground_truth"}
 DEMO = ["dataset.n_frames=300"]
 PLOTS = ("pr_curves.png", "matches_multi_scale.png", "cost_matrix.png", "multi_scale.png",
@@ -74,3 +76,31 @@ def test_eval_refuses_other_scale_set(tmp_path):
     # Without an explicit override the checkpoint's scales are used.
     merged = run._merge_saved(asked, saved, tmp_path / "heads.ckpt", overridden=set())
     assert merged.scales == saved.scales
+
+
+def test_demo_multi_scale_beats_single_scale_and_nearest_neighbour(demo_run):
+    # The demo route is built with look-alike stretches and a dusk query at another speed:
+    # single frames and the 6-frame window alone are nearly useless at 100 % precision,
+    # while the verified multi-scale hypotheses are not.
+    m = _metrics(demo_run[0])["methods"]
+    ms = m["multi_scale"]["recall_at_100p"]
+    assert ms > m["single_scale"]["recall_at_100p"] + 0.1
+    assert ms > m["nearest_neighbour"]["recall_at_100p"] + 0.1
+
+
+def test_gardens_point_end_to_end(gardens_point_dir, tmp_path):
+    cfg = compose_config("train", [*FAST, "dataset=gardens_point", "dataset.reference=day_left",
+                                   "dataset.query=day_right", "eval.plots=false",
+                                   f"paths.cache_dir={tmp_path / 'cache'}"], tmp_path)
+    run.train(cfg)
+    m = _metrics(tmp_path)["methods"]
+    # Measured with these fast settings (pixels 48x64, PCA 32, 4 epochs): multi_scale
+    # R@100P 0.795 / AUC 0.925, best single window (S=24) 0.415 / 0.805, smallest
+    # scale 0.02 / 0.46, nearest neighbour 0.05 / 0.31. Floors sit well below the
+    # measurement (seed, BLAS and training-order differences); the ordering is what
+    # the method claims on this pair.
+    assert m["multi_scale"]["recall_at_100p"] >= MS_GP_R100P_FLOOR
+    assert m["multi_scale"]["auc"] >= MS_GP_AUC_FLOOR
+    assert m["multi_scale"]["auc"] > m["single_scale"]["auc"]
+    assert m["multi_scale"]["auc"] > m["nearest_neighbour"]["auc"]
+    assert m["multi_scale"]["auc"] > m["single_scale_best"]["auc"]
