@@ -1,7 +1,7 @@
 # python train.py [group=option ...] [key=value ...]
 defaults:
   - dataset: synthetic
-  - features: pixels
+  - features: gist
   - scales: default
   - heads: lmnn
   - trainer: default

@@ -14,7 +14,7 @@ from mspr_torch.scales import build_tilings
 from mspr_torch.training import knn_accuracy, load_head_checkpoint, split_reference
 from tests.helpers import FAST, compose_config
 
-EPOCHS = ["trainer.max_epochs=20", "eval.plots=false", "~baselines"]
+EPOCHS = ["trainer.max_epochs=20", "eval.plots=false", "~baselines", "features=pixels"]
 SETTINGS = [x for x in FAST if not x.startswith("trainer.max_epochs")] + EPOCHS
 
 

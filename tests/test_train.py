@@ -89,7 +89,7 @@ def test_demo_multi_scale_beats_single_scale_and_nearest_neighbour(demo_run):
 
 
 def test_gardens_point_end_to_end(gardens_point_dir, tmp_path):
-    cfg = compose_config("train", [*FAST, "dataset=gardens_point", "dataset.reference=day_left",
+    cfg = compose_config("train", [*FAST, "features=pixels", "dataset=gardens_point", "dataset.reference=day_left",
                                    "dataset.query=day_right", "eval.plots=false",
                                    f"paths.cache_dir={tmp_path / 'cache'}"], tmp_path)
     run.train(cfg)
