@@ -78,7 +78,7 @@ def compute_features(
     """
     backbone = instantiate(cfg.features.backbone)
     cache_dir = cfg.paths.get("cache_dir")
-    kwargs = dict(batch_size=int(cfg.features.batch_size), device=device, cache_dir=cache_dir)
+    kwargs = {"batch_size": int(cfg.features.batch_size), "device": device, "cache_dir": cache_dir}
     ref_raw = extract_features(pair.reference, backbone, **kwargs)
     qry_raw = extract_features(pair.query, backbone, **kwargs)
     if pca is None:
@@ -257,12 +257,11 @@ def _describe(group: str, node: dict) -> str:
 
 
 def _overridden_groups() -> set[str]:
-    try:
-        from hydra.core.hydra_config import HydraConfig
+    from hydra.core.hydra_config import HydraConfig
 
-        overrides = HydraConfig.get().overrides.task
-    except Exception:  # not running under Hydra (e.g. called from a notebook)
+    if not HydraConfig.initialized():  # called from a notebook or a test, not the CLI
         return set()
+    overrides = HydraConfig.get().overrides.task
     return {o.lstrip("+~").split("=")[0].split(".")[0] for o in overrides}
 
 

@@ -30,16 +30,6 @@ CNN_TARGETS = {
 }
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_torch_thread():
-    """One intra-op thread: on a shared, oversubscribed CPU, OpenMP's spinning makes
-    2-thread convolutions up to ~40x slower (measured on EfficientNet, 4 x 32x48)."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
-
 SMALL_INPUT = [32, 48]  # float64 depthwise convs take the slow CPU path
 
 

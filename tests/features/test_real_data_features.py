@@ -31,16 +31,6 @@ HALF = (480, 270)  # (W, H): day frames are 960x540, an exact factor 2
 CNN_INPUT = (72, 128)  # small keeps the test fast; 224x224 from full frames: 0.88 (benchmarks/)
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_torch_thread():
-    """One intra-op thread: on a shared, oversubscribed CPU, OpenMP's spinning makes
-    2-thread convolutions up to ~40x slower (measured on EfficientNet, 4 x 32x48)."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
-
 # Two EfficientNet passes over 400 frames (marked slow, still run in CI); the whole file
 # takes ~14 s of CPU time (measured with `time pytest`, load-independent).
 has_efficientnet = pytest.mark.skipif(
