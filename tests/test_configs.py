@@ -71,3 +71,12 @@ def test_datasets_needing_paths_say_so(tmp_path):
     cfg = compose_config("train", ["dataset=eynsham", f"dataset.data_dir={tmp_path / 'none'}"], tmp_path)
     with pytest.raises(Exception, match="does not exist"):
         instantiate(cfg.dataset)
+
+
+@pytest.mark.parametrize("option", options("experiment"))
+def test_experiments_compose(option, tmp_path):
+    cfg = compose_config("train", [f"+experiment={option}"], tmp_path)
+    assert cfg.features.name == "gist"
+    if option == "paper":
+        assert cfg.verification.mode == "paper" and cfg.verification.partial is False
+        assert not cfg.pipeline.center_per_traverse
