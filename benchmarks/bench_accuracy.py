@@ -43,7 +43,7 @@ LABELS = {
     "gp_dl_nr": "GP day_left→night_right",
     "corridor": "Corridor",
 }
-METHODS = ("multi_scale", "multi_scale_paper", "single_scale", "single_scale_best",
+METHODS = ("multi_scale", "multi_scale_paper", "multi_scale_euclidean", "single_scale", "single_scale_best",
            "nearest_neighbour", "seqslam")
 README_BEGIN = "<!-- results:begin -->"
 README_END = "<!-- results:end -->"
