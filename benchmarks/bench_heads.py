@@ -33,6 +33,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from mspr_torch.heads import HeadBank, LMNNLoss  # noqa: E402
 from mspr_torch.scales import build_tilings, make_scales  # noqa: E402
 from mspr_torch.training import knn_accuracy, split_reference, train_heads  # noqa: E402
+from mspr_torch.training import module as trainer_module  # noqa: E402
 
 
 def walk_features(n: int, p: int, seed: int = 0, step: float = 0.3, noise: float = 0.5) -> torch.Tensor:
@@ -55,6 +56,10 @@ def main() -> None:
     ap.add_argument("--max-candidates", type=int, default=64, help="impostor candidates K; 0: dense every step")
     ap.add_argument("--candidate-slack", type=float, default=1.0)
     ap.add_argument("--refresh-every", type=int, default=1, help="epochs between dense impostor searches")
+    ap.add_argument("--refresh-tolerance", type=float, default=1e-3,
+                    help="adapt the interval: double it while a set misses <= this fraction of active terms; "
+                         "negative: fixed --refresh-every")
+    ap.add_argument("--max-refresh-every", type=int, default=8)
     args = ap.parse_args()
     logging.basicConfig(level=logging.WARNING)
 
@@ -77,13 +82,30 @@ def main() -> None:
     acc0 = heldout(HeadBank(scales, p).to(device))
     if device.type == "cuda":
         torch.cuda.reset_peak_memory_stats(device)
+    loss = LMNNLoss(k_targets=3, max_candidates=args.max_candidates or None,
+                    candidate_slack=args.candidate_slack, refresh_every=args.refresh_every,
+                    refresh_tolerance=None if args.refresh_tolerance < 0 else args.refresh_tolerance,
+                    max_refresh_every=max(args.refresh_every, args.max_refresh_every))
+    # wall time of the stages other than the steps
+    spent = {"target selection": 0.0, "candidate searches": 0.0, "validation k-NN": 0.0}
+
+    def timed(fn, key):
+        def wrapper(*a, **kw):
+            t = time.perf_counter()
+            try:
+                return fn(*a, **kw)
+            finally:
+                spent[key] += time.perf_counter() - t
+        return wrapper
+
+    trainer_module.select_target_neighbours = timed(trainer_module.select_target_neighbours, "target selection")
+    trainer_module.knn_accuracy = timed(trainer_module.knn_accuracy, "validation k-NN")
+    loss.find_candidates = timed(loss.find_candidates, "candidate searches")
     tracemalloc.start()
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory() as out:
         bank = train_heads(
-            x, tilings, output_dir=out, loss=LMNNLoss(
-                k_targets=3, max_candidates=args.max_candidates or None,
-                candidate_slack=args.candidate_slack, refresh_every=args.refresh_every), lr=args.lr,
+            x, tilings, output_dir=out, loss=loss, lr=args.lr,
             batch_size=args.batch_size, patience=args.patience, resume=False,
             trainer={"accelerator": "gpu" if device.type == "cuda" else "cpu",
                      "max_epochs": max_epochs, "enable_progress_bar": False,
@@ -99,6 +121,9 @@ def main() -> None:
     print(f"epochs: {epochs} (early stopped: {done['early_stopped']}), steps: {done['global_step']}")
     print(f"total: {total:.1f} s, per epoch: {total / max(1, epochs):.2f} s "
           f"(including validation and impostor searches)")
+    other = total - sum(spent.values())
+    print("time: " + ", ".join(f"{k} {v:.1f} s" for k, v in spent.items())
+          + f", steps and the rest {other:.1f} s ({other / max(1, done['global_step']):.2f} s per step)")
     missed = [float(r["train/impostors_missed_previous"]) for r in metrics if r.get("train/impostors_missed_previous")]
     cands = [int(float(r["train/candidates"])) for r in metrics if r.get("train/candidates")]
     if cands:

@@ -12,9 +12,12 @@ loss:
   # Active set (Weinberger & Saul 2009): impostors within (1 + slack)(max_j d(i,j) + margin),
   # searched densely on the current metric every refresh_every epochs; steps use only these.
   # Exact while no active impostor is missed (logged: train/impostors_missed*). null: dense every step.
-  max_candidates: 64   # cap K per (head, frame)
+  max_candidates: 64   # cap K per (head, frame); steps cost what the rows hold (-1 padding is dropped)
   candidate_slack: 0.5 # relative extra radius (covers distances scaling by up to sqrt(1.5) between searches)
-  refresh_every: 1     # epochs between dense searches
+  refresh_every: 1     # epochs between dense searches (the first interval when refresh_tolerance is set)
+  refresh_tolerance: 0.001  # adapt: double the interval while the replaced set missed <= 0.1 % of active
+                            # terms, halve it otherwise (logged: train/refresh_every); null: fixed interval
+  max_refresh_every: 8 # longest adapted interval, epochs
 optimizer:
   _target_: torch.optim.Adam
   _partial_: true      # params come from the head bank

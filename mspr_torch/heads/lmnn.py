@@ -29,8 +29,13 @@ every differently-labelled frame l with
     d(i, l) < (1 + slack) * (max_j d(i, j) + margin)
 
 (at most ``max_candidates`` of them, the nearest), stored as an (H, N, K) index.
-Steps evaluate targets and hinges only on these, gathered as (H, A, k + K) pairs,
-so a step costs O(H A (k + K) E) instead of O(H A N E). The objective is the same;
+The search is one batched matrix product per chunk of anchors and one comparison
+pass; in-radius pairs are taken as a compact list, and only rows over the cap are
+ranked densely. Steps evaluate targets and hinges only on these pairs: their
+inner products come from one sampled sparse product on the (anchor, target or
+candidate) pattern, and the gradient 2 (diag(rowsum + colsum) - W - W^T) E from
+one sparse-dense product, so a step costs O(H A (k + K) E) and never forms an
+(H, A, k + K, E) block. The objective is the same;
 the candidate loss and gradient *equal* the dense ones whenever every impostor
 with margin + d(i, j) - d(i, l) > 0 under the current metric is a candidate.
 That holds at the refresh itself unless the cap K was hit (reported as
@@ -40,11 +45,18 @@ squared distance changes by a factor within [1 / sqrt(1 + slack), sqrt(1 + slack
 The slack is relative because a step of the metric L -> L (I + Delta) scales
 distances, it does not shift them. Whether that held is measured at the next
 refresh (``n_missed_previous``). K = N (or
-``max_candidates=None``) is the dense loss exactly.
+``max_candidates=None``) is the dense loss exactly. With ``refresh_tolerance`` set,
+the interval between searches adapts to that measurement (doubling while the
+replaced set missed at most that fraction of the active terms): an approximation
+whose error is the measured fraction, exact where it is 0.
+
+Target neighbours are searched within each place field only (a field of F frames
+is one (F, F) block), the same result as a search over all frames.
 """
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 
 import torch
@@ -87,11 +99,15 @@ def select_target_neighbours(
 ) -> torch.Tensor:
     """The k nearest same-label frames of every frame, by Euclidean distance on x.
 
+    Targets are searched within each place field only: frames are grouped by label
+    (a field of F frames gives one (F, F) block), so the cost is O(N F P) per head
+    instead of O(N^2 P). Fields need not be contiguous.
+
     Args:
         x: (N, P) input features (targets are fixed in the input space, as in LMNN).
         labels: (N,) long place-field labels, or (H, N) for H tilings at once.
         k: number of target neighbours.
-        max_chunk_elements: size of one (H, A, N) distance block.
+        max_chunk_elements: size of one (fields, F, F) distance block.
 
     Returns:
         (N, k) long (or (H, N, k) for (H, N) labels): indices of the target
@@ -108,19 +124,32 @@ def select_target_neighbours(
     if n != x.shape[0]:
         raise ValueError(f"labels must have N = {x.shape[0]} columns, got {tuple(labels.shape)}")
     lab = lab.to(x.device)
-    kk = min(k, n)
     out = torch.full((h, n, k), -1, dtype=torch.long, device=x.device)
-    rows = max(1, max_chunk_elements // max(1, h * n))
-    for start in range(0, n, rows):
-        idx = torch.arange(start, min(n, start + rows), device=x.device)
-        d = pairwise_sq_dist(x[idx], x)  # (A, N)
-        d = d.unsqueeze(0).expand(h, -1, -1).clone()  # (A, N) -> (H, A, N)
-        other = lab[:, idx, None] != lab[:, None, :]  # (H, A, N)
-        d.masked_fill_(other, float("inf"))
-        d[:, torch.arange(len(idx), device=x.device), idx] = float("inf")  # not itself
-        val, ind = d.topk(kk, dim=2, largest=False)  # (H, A, kk), nearest first
-        ind[torch.isinf(val)] = -1
-        out[:, idx, :kk] = ind
+    frames = torch.arange(n, device=x.device)
+    for hh in range(h):
+        # frames grouped by field, in frame order within a field: (field, slot) -> frame
+        order = torch.sort(lab[hh], stable=True).indices  # (N,)
+        _, sizes = torch.unique_consecutive(lab[hh, order], return_counts=True)  # (n_fields,)
+        f = int(sizes.max())
+        if f < 2:
+            continue
+        start = torch.cumsum(sizes, 0) - sizes  # (n_fields,) first sorted position of each field
+        field = torch.repeat_interleave(torch.arange(sizes.numel(), device=x.device), sizes)  # (N,)
+        slot = frames - start[field]  # (N,) position within the field
+        grid = torch.full((sizes.numel(), f), -1, dtype=torch.long, device=x.device)
+        grid[field, slot] = order  # (n_fields, F) frame indices, -1 padded
+        kk = min(k, f - 1)
+        per = max(1, max_chunk_elements // (f * f))
+        for s in range(0, grid.shape[0], per):
+            g = grid[s : s + per]  # (B, F)
+            d = pairwise_sq_dist(x[g.clamp_min(0)], x[g.clamp_min(0)])  # (B, F, F)
+            d.masked_fill_((g < 0).unsqueeze(1), float("inf"))  # padding is never a target
+            d.diagonal(dim1=1, dim2=2).fill_(float("inf"))  # not itself
+            val, ind = d.topk(kk, dim=2, largest=False)  # (B, F, kk), nearest first
+            nb = g.gather(1, ind.reshape(g.shape[0], -1)).view_as(ind)  # slots -> frames
+            nb[torch.isinf(val)] = -1
+            rows = g >= 0
+            out[hh, g[rows], :kk] = nb[rows]
     return out[0] if squeeze else out
 
 
@@ -164,6 +193,12 @@ def select_impostor_candidates(
     ``max_candidates`` nearest of them if there are more. Frames without a valid
     target have no hinge term and no candidate.
 
+    Each chunk of anchors costs one batched matrix product against all frames and
+    one comparison pass; the in-radius pairs are then taken as a compact list
+    (``nonzero``), sorted by (row, distance), and only rows over the cap are ranked
+    densely. Active hinge terms (every active impostor lies inside the radius) are
+    counted on the compact list.
+
     Args:
         emb: (H, N, E) embeddings (or (N, E)).
         labels: (H, N) long labels (or (N,)).
@@ -191,42 +226,73 @@ def select_impostor_candidates(
     emb = emb.detach()
     if emb.dtype not in (torch.float32, torch.float64):
         emb = emb.float()
+    dev = emb.device
     h, n, _ = emb.shape
     kk = min(max_candidates, n)
-    out = torch.full((h, n, kk), -1, dtype=torch.long, device=emb.device)
+    inf = float("inf")
+    out = torch.full((h, n, kk), -1, dtype=torch.long, device=dev)
     count_max, n_active, n_missed, n_missed_prev, n_overflow = 0, 0, 0, 0, 0
+    prev_keys = None
+    if previous is not None:
+        prev = previous.to(dev)
+        rows = torch.arange(h * n, device=dev).view(h, n, 1)  # (H, N, 1) global row h * N + i
+        prev_keys = (rows * n + prev)[prev >= 0]  # keys (h N + i) N + l of the previous pairs
     sq = (emb * emb).sum(-1)  # (H, N)
     emb_t = emb.transpose(1, 2)  # (H, E, N)
-    rows = max(1, max_chunk_elements // max(1, h * n))
-    for start in range(0, n, rows):
-        ac = torch.arange(start, min(n, start + rows), device=emb.device)  # (A,)
+    chunk = max(1, max_chunk_elements // max(1, h * n))
+    for start in range(0, n, chunk):
+        ac = torch.arange(start, min(n, start + chunk), device=dev)  # (A,)
         a = ac.numel()
+        # |e_l|^2 - 2 e_i.e_l; |e_i|^2 is added only where a value is needed
         d = torch.baddbmm(sq[:, None, :], emb[:, ac], emb_t, alpha=-2.0)  # (H, A, N)
-        d.add_(sq[:, ac, None]).clamp_min_(0.0)
+        sq_a = sq[:, ac]  # (H, A)
         tgt = targets[:, ac]  # (H, A, k)
         valid = tgt >= 0
-        d_t = d.gather(2, tgt.clamp_min(0))  # (H, A, k)
-        other = labels[:, ac, None] != labels[:, None, :]  # (H, A, N)
-        # active terms on this metric: sum_j #{l : d_il < d_ij + margin}
-        act_count = torch.zeros(h, a, n, dtype=torch.int32, device=emb.device)  # terms per pair (i, l)
-        for j in range(tgt.shape[2]):
-            thr = torch.where(valid[:, :, j], d_t[:, :, j] + margin, d.new_tensor(float("-inf")))
-            act_count += (other & (d < thr.unsqueeze(-1))).to(torch.int32)
-        n_active += int(act_count.sum())
-        radius = (torch.where(valid, d_t, d.new_tensor(float("-inf"))).amax(-1) + margin) * (1.0 + slack)  # (H, A)
-        inside = other & (d < radius.unsqueeze(-1))  # (H, A, N)
-        count = inside.sum(-1)  # (H, A)
-        count_max = max(count_max, int(count.max()))
-        n_overflow += int((count > kk).sum())
-        val, ind = d.masked_fill_(~inside, float("inf")).topk(kk, dim=2, largest=False)  # (H, A, kk)
-        ind[torch.isinf(val)] = -1
-        out[:, ac] = ind
-        covered = act_count.gather(2, ind.clamp_min(0)) * (ind >= 0)  # (H, A, kk)
-        n_missed += int(act_count.sum()) - int(covered.sum())
-        if previous is not None:
-            prev = previous[:, ac].to(emb.device)  # (H, A, K')
-            covered = act_count.gather(2, prev.clamp_min(0)) * (prev >= 0)
-            n_missed_prev += int(act_count.sum()) - int(covered.sum())
+        d_t = (d.gather(2, tgt.clamp_min(0)) + sq_a.unsqueeze(-1)).clamp_min(0.0)  # (H, A, k)
+        d_t = torch.where(valid, d_t, d.new_tensor(-inf))  # invalid targets: no hinge
+        radius = (d_t.amax(-1) + margin) * (1.0 + slack)  # (H, A); -inf: no valid target
+        d.masked_fill_(labels[:, ac, None] == labels[:, None, :], inf)  # only impostors
+        # in-radius impostors as a compact list of (H A, N) positions, grouped by row
+        lin = (d < (radius - sq_a).unsqueeze(-1)).view(-1).nonzero().squeeze(1)  # (M,)
+        row, li = lin // n, lin % n  # row h * A + anchor
+        count = torch.bincount(row, minlength=h * a)  # (H*A,) impostors in the radius
+        count_max = max(count_max, int(count.max()) if count.numel() else 0)
+        over = count > kk  # rows over the cap
+        n_overflow += int(over.sum())
+        # rows within the cap keep every in-radius impostor: a padded (H A, kk) list sorted by distance
+        pos = torch.arange(row.numel(), device=dev) - (torch.cumsum(count, 0) - count)[row]
+        keep = ~over[row]
+        row, li, pos, lin = row[keep], li[keep], pos[keep], lin[keep]
+        pad_d = d.new_full((h * a, kk), inf)
+        pad_i = torch.full((h * a, kk), -1, dtype=torch.long, device=dev)
+        pad_d[row, pos] = d.view(-1)[lin] + sq_a.reshape(-1)[row]
+        pad_i[row, pos] = li
+        pad_d, order = pad_d.sort(dim=1, stable=True)  # nearest first, padding last
+        pad_i = pad_i.gather(1, order)
+        out[:, ac] = pad_i.view(h, a, kk)
+        thr = (d_t + margin).reshape(h * a, 1, -1)  # (H*A, 1, k)
+        act = (pad_d.unsqueeze(-1) < thr).sum(-1)  # (H*A, kk) active terms of each kept pair
+        n_active += int(act.sum())
+        ri, si = act.nonzero(as_tuple=True)
+        act_rows = [(ri // a, ri % a, pad_i[ri, si], act[ri, si])]
+        if bool(over.any()):
+            ov = over.nonzero().squeeze(1)
+            oh, oa = ov // a, ov % a
+            dv = d[oh, oa]  # (V, N) rows over the cap (same-label frames already at inf)
+            outside = dv >= (radius - sq_a)[oh, oa].unsqueeze(-1)
+            dd = (dv + sq_a[oh, oa].unsqueeze(-1)).masked_fill_(outside, inf)  # impostors in the radius
+            top = dd.topk(kk, dim=1, largest=False).indices  # (V, kk), all inside (count > kk)
+            out[oh, ac[oa]] = top
+            act_o = (dd.unsqueeze(-1) < (d_t[oh, oa] + margin).unsqueeze(1)).sum(-1)  # (V, N)
+            kept = torch.zeros_like(act_o, dtype=torch.bool).scatter_(1, top, True)
+            n_active += int(act_o.sum())
+            n_missed += int((act_o * ~kept).sum())
+            vi, li_o = act_o.nonzero(as_tuple=True)
+            act_rows.append((oh[vi], oa[vi], li_o, act_o[vi, li_o]))
+        if prev_keys is not None:
+            for hh, aa, ll, cnt in act_rows:
+                keys = ((hh * n + ac[aa]) * n + ll)
+                n_missed_prev += int((cnt * ~torch.isin(keys, prev_keys)).sum())
     index = out[:, :, : max(1, min(kk, count_max))].contiguous()  # (H, N, K), -1 padded
     return ImpostorCandidates(
         index=index[0] if squeeze else index,
@@ -307,28 +373,52 @@ def _value_and_grad_candidates(
     max_chunk_elements: int,
     need_grad: bool,
 ) -> tuple[torch.Tensor, torch.Tensor | None]:
-    """As :func:`_value_and_grad`, impostors restricted to ``candidates`` (H, N, K)."""
+    """As :func:`_value_and_grad`, impostors restricted to ``candidates`` (H, N, K).
+
+    The valid (anchor, target) and (anchor, candidate) pairs of a chunk form a sparse
+    (H A, H N) pattern over the flattened heads. Their inner products come from one
+    sampled matrix product (``sampled_addmm``, d = |e_a|^2 + |e_b|^2 - 2 e_a.e_b, the
+    form of the dense path), and the gradient of sum_ab w_ab |e_a - e_b|^2 is
+    2 (diag(rowsum + colsum) - W - W^T) E with one sparse-dense product, so no
+    (H, A, k + K, E) block is ever formed.
+    """
     h, n, e = emb.shape
     k, kc = targets.shape[2], candidates.shape[2]
+    dev = emb.device
     loss = emb.new_zeros(h)
-    grad = emb.new_zeros(h, n, e) if need_grad else None  # contiguous, for index_add_ on (H*N, E)
     flat = emb.reshape(h * n, e)  # (H*N, E)
-    head_off = (torch.arange(h, device=emb.device) * n).view(h, 1, 1)  # row of frame 0 of each head
-    rows = max(1, max_chunk_elements // max(1, h * (k + kc) * e))
+    sq = (emb * emb).sum(-1).reshape(-1)  # (H*N,)
+    head_off = (torch.arange(h, device=dev) * n).view(h, 1, 1)  # row of frame 0 of each head
+    diag = emb.new_zeros(h * n) if need_grad else None  # rowsum + colsum of W
+    pair_rows, pair_cols, pair_w = [], [], []
+    rows = max(1, max_chunk_elements // max(1, h * (k + kc) * max(1, k)))
     for start in range(0, anchors.numel(), rows):
         ac = anchors[start : start + rows]  # (A,)
         a = ac.numel()
-        # a row's own labels exclude its candidates from being its targets and vice versa
         nb = torch.cat([targets[:, ac], candidates[:, ac]], dim=2)  # (H, A, k + K)
         valid = nb >= 0
-        nb_safe = torch.where(valid, nb, ac.view(1, a, 1))  # invalid -> the anchor itself (d = 0)
-        ea = emb[:, ac]  # (H, A, E)
-        diff = ea.unsqueeze(2) - flat[(nb_safe + head_off).reshape(-1)].view(h, a, k + kc, e)  # (H, A, k+K, E)
-        d = (diff * diff).sum(-1)  # (H, A, k + K)
+        col = nb.clamp_min(0) + head_off  # (H, A, k + K) rows of flat
+        # candidates are impostors by construction; the label check keeps given sets honest
+        lab_a = labels[:, ac]  # (H, A)
+        lab_c = labels.reshape(-1)[col[:, :, k:].reshape(-1)].view(h, a, kc)
+        valid[:, :, k:] &= lab_c != lab_a.unsqueeze(-1)
+        row = ac.view(1, a) + head_off.view(h, 1)  # (H, A) rows of flat of the anchors
+        # sampled inner products on the pattern of valid pairs (CSR, row-major order)
+        counts = valid.reshape(h * a, -1).sum(1)  # (H*A,)
+        crow = torch.zeros(h * a + 1, dtype=torch.long, device=dev)
+        crow[1:] = torch.cumsum(counts, 0)
+        cols_v = col[valid]  # (nnz,)
+        ea = flat[row.reshape(-1)]  # (H*A, E)
+        with warnings.catch_warnings():
+            warnings.filterwarnings("ignore", ".*Sparse CSR tensor support is in beta.*")
+            pattern = torch.sparse_csr_tensor(crow, cols_v, emb.new_ones(cols_v.numel()),
+                                              size=(h * a, h * n), check_invariants=False)
+            dots = torch.sparse.sampled_addmm(pattern, ea, flat.T, beta=0.0).values()  # (nnz,)
+        rows_v = row.unsqueeze(-1).expand(h, a, k + kc)[valid]  # (nnz,)
+        d = emb.new_zeros(h, a, k + kc)
+        d[valid] = (sq[rows_v] + sq[cols_v] - 2.0 * dots).clamp_min(0.0)
         d_t, d_c = d[:, :, :k], d[:, :, k:]  # (H, A, k), (H, A, K)
         v_t, v_c = valid[:, :, :k], valid[:, :, k:]
-        v_c = v_c & (labels.gather(1, nb_safe[:, :, k:].reshape(h, -1)).view(h, a, kc)
-                     != labels[:, ac].unsqueeze(-1))  # candidates are impostors by construction
         hinge = margin + d_t.unsqueeze(-1) - d_c.unsqueeze(-2)  # (H, A, k, K)
         active = (hinge > 0) & v_t.unsqueeze(-1) & v_c.unsqueeze(-2)
         act_f = active.to(emb.dtype)
@@ -336,13 +426,22 @@ def _value_and_grad_candidates(
         if not need_grad:
             continue
         w = torch.cat([pull_weight * v_t.to(emb.dtype) + push_weight * act_f.sum(-1),  # (H, A, k)
-                       -push_weight * act_f.sum(-2)], dim=2)  # (H, A, K)
-        # d/de_a w |e_a - e_b|^2 = 2 w (e_a - e_b) = -d/de_b
-        g_pair = (2.0 * w).unsqueeze(-1) * diff  # (H, A, k + K, E)
-        grad[:, ac] += g_pair.sum(2)
-        grad.view(h * n, e).index_add_(0, (nb_safe + head_off).reshape(-1), g_pair.reshape(-1, e), alpha=-1.0)
+                       -push_weight * act_f.sum(-2)], dim=2)[valid]  # (nnz,) weight of each pair
+        diag.index_add_(0, rows_v, w)
+        diag.index_add_(0, cols_v, w)
+        pair_rows.append(rows_v)
+        pair_cols.append(cols_v)
+        pair_w.append(w)
     scale = 1.0 / max(1, anchors.numel())
-    return loss * scale, (grad * scale if need_grad else None)
+    if not need_grad:
+        return loss * scale, None
+    r, c, w = torch.cat(pair_rows), torch.cat(pair_cols), torch.cat(pair_w)
+    # W + W^T over the flattened heads (duplicates are summed), times E
+    sym = torch.sparse_coo_tensor(torch.stack([torch.cat([r, c]), torch.cat([c, r])]), torch.cat([w, w]),
+                                  (h * n, h * n), check_invariants=False)
+    # 2 scale (diag(rowsum + colsum) - W - W^T) E, in one pass plus one sparse product
+    grad = torch.sparse.addmm(flat * (2.0 * scale * diag).unsqueeze(-1), sym, flat, alpha=-2.0 * scale)
+    return loss * scale, grad.view(h, n, e)
 
 
 class _LMNNFunction(torch.autograd.Function):
@@ -371,13 +470,20 @@ class LMNNLoss(nn.Module):
         margin: hinge margin, in squared-distance units.
         push_weight: mu in [0, 1]; pull is weighted by (1 - mu), push by mu.
         max_chunk_elements: size of one (H, A, N) block of the impostor search (and of
-            one (H, A, k + K, E) block of the candidate terms).
+            one (H, A, k, K) block of the candidate hinges).
         max_candidates: K, impostor candidates kept per (head, frame) between dense
             searches (see the module docstring); None: every step searches densely.
         candidate_slack: relative extra radius of the candidate search: impostors with
             d(i, l) < (1 + slack) (max_j d(i, j) + margin) are kept.
         refresh_every: epochs between dense candidate searches (the trainer also
-            searches at the start and on resume).
+            searches at the start and on resume); the starting interval when
+            ``refresh_tolerance`` is set.
+        refresh_tolerance: None: a fixed interval. A fraction: the interval adapts;
+            after each search it doubles (up to ``max_refresh_every``) when the set it
+            replaces missed at most this fraction of the active hinge terms
+            (``n_missed_previous / n_active``), and halves otherwise. Steps are then
+            exact up to that fraction of terms between searches.
+        max_refresh_every: the longest adapted interval, in epochs.
     """
 
     def __init__(
@@ -389,6 +495,8 @@ class LMNNLoss(nn.Module):
         max_candidates: int | None = 64,
         candidate_slack: float = 0.5,
         refresh_every: int = 1,
+        refresh_tolerance: float | None = None,
+        max_refresh_every: int = 8,
     ) -> None:
         super().__init__()
         if k_targets < 1:
@@ -411,7 +519,13 @@ class LMNNLoss(nn.Module):
         self.max_chunk_elements = int(max_chunk_elements)
         self.max_candidates = None if max_candidates is None else int(max_candidates)
         self.candidate_slack = float(candidate_slack)
+        if refresh_tolerance is not None and not 0.0 <= refresh_tolerance <= 1.0:
+            raise ValueError(f"refresh_tolerance must be in [0, 1] or None, got {refresh_tolerance}")
+        if max_refresh_every < refresh_every:
+            raise ValueError(f"max_refresh_every must be >= refresh_every={refresh_every}, got {max_refresh_every}")
         self.refresh_every = int(refresh_every)
+        self.refresh_tolerance = None if refresh_tolerance is None else float(refresh_tolerance)
+        self.max_refresh_every = int(max_refresh_every)
 
     def find_candidates(
         self,
@@ -517,5 +631,6 @@ class LMNNLoss(nn.Module):
         return (
             f"k_targets={self.k_targets}, margin={self.margin}, push_weight={self.push_weight}, "
             f"max_candidates={self.max_candidates}, candidate_slack={self.candidate_slack}, "
-            f"refresh_every={self.refresh_every}"
+            f"refresh_every={self.refresh_every}, refresh_tolerance={self.refresh_tolerance}, "
+            f"max_refresh_every={self.max_refresh_every}"
         )

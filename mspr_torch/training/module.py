@@ -21,8 +21,11 @@ and every ``loss.refresh_every`` epochs (:meth:`LMNNLoss.find_candidates`), and
 steps evaluate hinges only on them (see :mod:`mspr_torch.heads.lmnn`). Each search
 logs ``train/candidates`` (K), ``train/impostors_missed`` (active hinge terms the
 new set lacks, 0 unless the cap was hit) and ``train/impostors_missed_previous``
-(terms the set used until then lacked), as fractions of the active terms. The
-metric of the latest search is checkpointed, so a resumed run rebuilds the same set.
+(terms the set used until then lacked), as fractions of the active terms. With
+``loss.refresh_tolerance`` set, the interval adapts: it doubles (up to
+``loss.max_refresh_every``) after a search whose replaced set missed at most that
+fraction, and halves otherwise (``train/refresh_every``). The metric of the latest
+search and the interval are checkpointed, so a resumed run rebuilds the same set.
 """
 
 from __future__ import annotations
@@ -175,6 +178,7 @@ class HeadTrainer(L.LightningModule):
         self.register_buffer("candidates", torch.empty(0, dtype=torch.long), persistent=False)
         self._candidate_epoch = -1  # epoch of the latest candidate search
         self._candidate_L: torch.Tensor | None = None  # (H, E, P) metric of that search
+        self._refresh_interval: int | None = None  # adapted interval (loss.refresh_tolerance set)
         self._train_emb_cache: tuple[int, torch.Tensor] | None = None  # (global_step, (H, N, E))
 
     @property
@@ -201,9 +205,23 @@ class HeadTrainer(L.LightningModule):
         """Whether steps evaluate hinges on impostor candidates (``loss.max_candidates`` set)."""
         return getattr(self.loss, "max_candidates", None) is not None
 
+    @property
+    def refresh_interval(self) -> int:
+        """Epochs between candidate searches now (``loss.refresh_every`` unless adapted)."""
+        return self._refresh_interval or getattr(self.loss, "refresh_every", 1)
+
     def _refresh_due(self, epoch: int) -> bool:
-        every = getattr(self.loss, "refresh_every", 1)
-        return self._candidate_epoch < 0 or epoch - self._candidate_epoch >= every
+        return self._candidate_epoch < 0 or epoch - self._candidate_epoch >= self.refresh_interval
+
+    def _adapt_interval(self, found: ImpostorCandidates) -> None:
+        # Staleness of the set just replaced, measured on the metric it was used up to.
+        tol = getattr(self.loss, "refresh_tolerance", None)
+        if tol is None or found.n_missed_previous is None:
+            return
+        stale = found.n_missed_previous / max(1, found.n_active)
+        cur = self.refresh_interval
+        top = max(1, getattr(self.loss, "max_refresh_every", cur))
+        self._refresh_interval = min(top, 2 * cur) if stale <= tol else max(1, cur // 2)
 
     def _train_embedding(self) -> torch.Tensor:
         """(H, N, E) training-frame embeddings on the current metric, without a graph."""
@@ -218,15 +236,18 @@ class HeadTrainer(L.LightningModule):
         self._candidate_L = self.bank.L.detach().clone()
         if not log_it:
             return
+        self._adapt_interval(found)
         active = max(1, found.n_active)
         stats = {"train/candidates": float(found.index.shape[-1]),
-                 "train/impostors_missed": found.n_missed / active}
+                 "train/impostors_missed": found.n_missed / active,
+                 "train/refresh_every": float(self.refresh_interval)}
         if found.n_missed_previous is not None:
             stats["train/impostors_missed_previous"] = found.n_missed_previous / active
         self.log_dict(stats, on_step=False, on_epoch=True, batch_size=1)
         log.info("epoch %d: impostor candidates K=%d, %d active hinge terms, missed %d (cap hit "
-                 "in %d rows), missed by the previous set %s", epoch, found.index.shape[-1],
-                 found.n_active, found.n_missed, found.n_overflow, found.n_missed_previous)
+                 "in %d rows), missed by the previous set %s; next search in %d epochs", epoch,
+                 found.index.shape[-1], found.n_active, found.n_missed, found.n_overflow,
+                 found.n_missed_previous, self.refresh_interval)
 
     def on_train_epoch_start(self) -> None:
         if self.uses_candidates and self._refresh_due(self.current_epoch):
@@ -294,7 +315,8 @@ class HeadTrainer(L.LightningModule):
     def on_save_checkpoint(self, checkpoint: dict[str, Any]) -> None:
         checkpoint["mspr_heads"] = self.checkpoint_meta()
         if self._candidate_L is not None:
-            checkpoint["mspr_candidates"] = {"epoch": self._candidate_epoch, "L": self._candidate_L.cpu()}
+            checkpoint["mspr_candidates"] = {"epoch": self._candidate_epoch, "L": self._candidate_L.cpu(),
+                                             "interval": self._refresh_interval}
 
     def on_load_checkpoint(self, checkpoint: dict[str, Any]) -> None:
         meta = checkpoint.get("mspr_heads")
@@ -318,6 +340,7 @@ class HeadTrainer(L.LightningModule):
         if cand is not None:
             self._candidate_epoch = int(cand["epoch"])
             self._candidate_L = cand["L"]
+            self._refresh_interval = cand.get("interval")
 
 
 def _loss_hparams(loss: torch.nn.Module) -> dict[str, Any]:

@@ -235,3 +235,46 @@ def test_candidate_arguments_are_checked():
         LMNNLoss(refresh_every=0)
     with pytest.raises(ValueError, match="candidates must be"):
         LMNNLoss()(torch.randn(5, 2), torch.zeros(5, dtype=torch.long), candidates=torch.zeros(4, 2, dtype=torch.long))
+
+
+def test_select_targets_within_fields_of_any_layout():
+    # Fields of different sizes, not contiguous in frame order, one frame alone: the
+    # per-field search equals the search over all frames.
+    g = torch.Generator().manual_seed(7)
+    x = torch.randn(40, 5, generator=g, dtype=torch.float64)
+    labels = torch.randint(0, 6, (40,), generator=g)
+    labels[17] = 9  # a field of one frame: no target
+    got = select_target_neighbours(x, labels, 4, max_chunk_elements=50)  # forces field chunks
+    assert torch.equal(got, loop_targets(x, labels, 4))
+    assert (got[17] == -1).all()
+
+
+def test_candidate_search_counts_capped_rows_and_staleness_like_a_loop():
+    g = torch.Generator().manual_seed(8)
+    x = torch.randn(30, 3, generator=g, dtype=torch.float64)
+    labels = torch.stack([torch.arange(30) // 5, (torch.arange(30) + 2) // 5])
+    targets = select_target_neighbours(x, labels, 2)
+    margin, slack, cap = 1.0, 0.3, 3
+    prev = torch.randint(-1, 30, (2, 30, 4), generator=g)
+    found = select_impostor_candidates(x.expand(2, -1, -1), labels, targets, margin, slack, cap, previous=prev,
+                                       max_chunk_elements=100)
+    d = torch.cdist(x, x) ** 2
+    n_active = n_missed = n_prev = n_over = 0
+    for h in range(2):
+        for i in range(30):
+            tj = [j for j in targets[h, i].tolist() if j >= 0]
+            imp = [l for l in range(30) if labels[h, l] != labels[h, i]]
+            radius = (max(d[i, j] for j in tj) + margin) * (1 + slack)
+            inside = sorted((d[i, l].item(), l) for l in imp if d[i, l] < radius)
+            n_over += len(inside) > cap
+            kept = [l for _, l in inside[:cap]]
+            assert [l for l in found.index[h, i].tolist() if l >= 0] == kept
+            for j in tj:
+                for l in imp:
+                    if d[i, l] < d[i, j] + margin:
+                        n_active += 1
+                        n_missed += l not in kept
+                        n_prev += l not in prev[h, i].tolist()
+    assert n_over > 0 and n_missed > 0
+    assert (found.n_active, found.n_missed, found.n_missed_previous, found.n_overflow) == (
+        n_active, n_missed, n_prev, n_over)

@@ -143,3 +143,27 @@ def test_candidate_training_follows_the_dense_objective(problem, tmp_path):
     missed = [float(r["train/impostors_missed_previous"]) for r in rows if r.get("train/impostors_missed_previous")]
     assert len(missed) == 3 and max(missed) == 0.0  # searches at epochs 1..3 found nothing new
     assert all(float(r["train/impostors_missed"]) == 0.0 for r in rows if r.get("train/impostors_missed"))
+
+
+def test_adaptive_refresh_interval_follows_the_dense_objective(problem, tmp_path):
+    # With refresh_tolerance 0 the interval doubles after every search whose replaced set
+    # missed no active term; here no set goes stale, so the heads equal the dense ones.
+    x, tilings = problem
+    import csv
+
+    from mspr_torch.heads import LMNNLoss
+
+    kw = dict(batch_size=40, seed=1, patience=100, resume=False,
+              trainer={**QUIET, "max_epochs": 6, "precision": "64-true"})
+    dense = train_heads(x, tilings, output_dir=tmp_path / "d", loss=LMNNLoss(max_candidates=None), **kw)
+    loss = LMNNLoss(max_candidates=64, candidate_slack=0.5, refresh_every=1, refresh_tolerance=0.0,
+                    max_refresh_every=4)
+    cand = train_heads(x, tilings, output_dir=tmp_path / "c", loss=loss, **kw)
+    with open(tmp_path / "c" / "logs" / "version_0" / "metrics.csv") as f:
+        rows = list(csv.DictReader(f))
+    searches = [(int(r["epoch"]), float(r["train/refresh_every"]), r.get("train/impostors_missed_previous"))
+                for r in rows if r.get("train/refresh_every")]
+    # searches at epochs 0, 1, 3 (intervals 1 -> 2 -> 4); none missed an active term
+    assert [(e, i) for e, i, _ in searches] == [(0, 1.0), (1, 2.0), (3, 4.0)]
+    assert all(float(m) == 0.0 for _, _, m in searches[1:])
+    torch.testing.assert_close(cand.L, dense.L, rtol=1e-9, atol=1e-10)
