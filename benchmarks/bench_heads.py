@@ -8,9 +8,14 @@ fields are separable only partly, as in real routes.
     python benchmarks/bench_heads.py --quick         # CI: 960 frames x 64-d, 3 epochs
     python benchmarks/bench_heads.py --device cuda
 
-Prints time per epoch, epochs run, total time, peak memory (CPU: peak RSS and
-tracemalloc peak of Python allocations; CUDA: torch.cuda.max_memory_allocated) and
-the held-out accuracy before and after training.
+Prints time per epoch, epochs run, total time, the wall time of each stage (target
+selection, impostor-candidate searches, validation k-NN, and the optimizer steps
+with everything else), peak memory (CPU: peak RSS and tracemalloc peak of Python
+allocations; CUDA: torch.cuda.max_memory_allocated) and the held-out accuracy
+before and after training. The candidate searches adapt their interval
+(``--refresh-tolerance``; negative for a fixed ``--refresh-every``).
+
+    python benchmarks/bench_heads.py --max-epochs 10 --patience 100   # steady-state epochs
 """
 
 from __future__ import annotations

@@ -521,7 +521,7 @@ class LMNNLoss(nn.Module):
         self.candidate_slack = float(candidate_slack)
         if refresh_tolerance is not None and not 0.0 <= refresh_tolerance <= 1.0:
             raise ValueError(f"refresh_tolerance must be in [0, 1] or None, got {refresh_tolerance}")
-        if max_refresh_every < refresh_every:
+        if refresh_tolerance is not None and max_refresh_every < refresh_every:
             raise ValueError(f"max_refresh_every must be >= refresh_every={refresh_every}, got {max_refresh_every}")
         self.refresh_every = int(refresh_every)
         self.refresh_tolerance = None if refresh_tolerance is None else float(refresh_tolerance)

@@ -233,6 +233,11 @@ def test_candidate_arguments_are_checked():
         LMNNLoss(max_candidates=0)
     with pytest.raises(ValueError, match="refresh_every"):
         LMNNLoss(refresh_every=0)
+    with pytest.raises(ValueError, match="refresh_tolerance"):
+        LMNNLoss(refresh_tolerance=2.0)
+    with pytest.raises(ValueError, match="max_refresh_every"):
+        LMNNLoss(refresh_every=4, refresh_tolerance=1e-3, max_refresh_every=2)
+    assert LMNNLoss(refresh_every=10).refresh_every == 10  # a fixed interval has no upper bound
     with pytest.raises(ValueError, match="candidates must be"):
         LMNNLoss()(torch.randn(5, 2), torch.zeros(5, dtype=torch.long), candidates=torch.zeros(4, 2, dtype=torch.long))
 
