@@ -131,6 +131,7 @@ def main(argv: list[str] | None = None) -> None:
         if device.type == "cuda"
         else platform.processor() or "cpu"
     )
+    print("# command: python " + " ".join(sys.argv))
     print(
         f"# machine: {os.cpu_count()} cores, torch {torch.__version__} ({torch.get_num_threads()} threads), "
         f"device {device} [{dev_name}], python {platform.python_version()}"

@@ -122,6 +122,7 @@ def main() -> None:
     _, py_peak = tracemalloc.get_traced_memory()
     tracemalloc.stop()
     epochs = done["epochs"]
+    print("command: python " + " ".join(sys.argv))
     print(f"problem: {n} frames x {p}-d, {bank.n_heads} heads, batch {args.batch_size}, device {device}")
     print(f"epochs: {epochs} (early stopped: {done['early_stopped']}), steps: {done['global_step']}")
     print(f"total: {total:.1f} s, per epoch: {total / max(1, epochs):.2f} s "

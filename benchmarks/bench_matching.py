@@ -22,6 +22,7 @@ from __future__ import annotations
 import argparse
 import os
 import platform
+import sys
 import resource
 import statistics
 import time
@@ -184,6 +185,7 @@ def main() -> None:
         torch.set_num_threads(args.threads)
     dev = torch.device(args.device)
     n_main, n_mem, mem_heads = (600, 2000, 24) if args.quick else (3576, 10000, 24)
+    print("command: python " + " ".join(sys.argv))
     print(f"machine: {platform.processor() or platform.machine()}, cores={os.cpu_count()}, "
           f"torch threads={torch.get_num_threads()}, torch {torch.__version__}, device {dev}"
           + (f" ({torch.cuda.get_device_name(dev)})" if dev.type == "cuda" else ""))

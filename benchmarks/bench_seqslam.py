@@ -135,6 +135,7 @@ def main() -> None:
     loop_size = args.loop_size or (40 if args.quick else 100)
     repeats = 1 if args.quick else 3
 
+    print("command: python " + " ".join(sys.argv))
     print(f"python {platform.python_version()}, torch {torch.__version__}, "
           f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
           f"{torch.get_num_threads()} torch threads, device {device}"
