@@ -66,7 +66,9 @@ notes below are the steps of ``LMgist`` and the quirks we keep on purpose.
    over blocks with row edges ``fix(linspace(0, H, nb + 1))`` and column edges
    ``fix(linspace(0, W, nb + 1))`` (truncated toward zero when not divisible).
    One-sided filters rule out real FFTs here: each filter costs one complex
-   inverse 2-D FFT per image, done batched over chunks of images to bound memory.
+   inverse 2-D FFT per image, done batched over chunks of images to bound memory
+   (the product with the real bank is a real multiply on the (re, im) view, the
+   chunk buffers are reused, and crop + block means are one matrix product).
 8. **Value order** of the ``D = sum(orientations) * nb^2`` outputs: filter-major,
    filter ``k = sum(o_0..o_{s-1}) + j`` (``8 s + j`` by default); inside a filter
    the ``nb^2`` block means in MATLAB column-major order, row block fastest:
@@ -313,16 +315,26 @@ def _gabor_energy(
     b, h, w = images.shape
     k, hp, wp = bank.shape
     be = boundary_extension
+    nr, nc = pool_rows.shape[0], pool_cols.shape[0]
+    # crop + block means as one (H * W, nb_rows * nb_cols) matrix: P[(i, j), (r, c)] = R[r, i] C[c, j]
+    pool = (pool_rows.T[:, None, :, None] * pool_cols.T[None, :, None, :]).reshape(h * w, nr * nc)
     padded = images[:, rows[:, None], cols[None, :]]  # (B, H, W) -> (B, Hp, Wp)
-    spectrum = torch.fft.fft2(padded)  # (B, Hp, Wp) complex
-    out = images.new_empty(b, k, pool_rows.shape[0], pool_cols.shape[0])
-    # images per step: bounds the (b', K, Hp, Wp) complex intermediates
-    step = max(1, _chunk_elements(images.device) // (k * hp * wp))
+    spectrum = torch.view_as_real(torch.fft.fft2(padded))  # (B, Hp, Wp, 2) real view
+    # the real bank repeated on the (re, im) axis: a plain real product, no complex promotion
+    bank2 = bank[..., None].expand(k, hp, wp, 2).contiguous()
+    out = images.new_empty(b, k, nr * nc)
+    # images per step: bounds the (b', K, Hp, Wp) complex intermediates, reused across steps
+    step = min(b, max(1, _chunk_elements(images.device) // (k * hp * wp)))
+    prod = torch.empty(step, k, hp, wp, 2, dtype=images.dtype, device=images.device)
+    resp = torch.empty(step, k, hp, wp, dtype=prod.dtype.to_complex(), device=images.device)
+    mag = images.new_empty(step, k, h, w)
     for start in range(0, b, step):
-        z = torch.fft.ifft2(spectrum[start : start + step, None] * bank)  # (b', K, Hp, Wp)
-        z = z[..., be : be + h, be : be + w].abs()  # (b', K, H, W)
-        out[start : start + step] = pool_rows @ z @ pool_cols.T  # (b', K, nb, nb)
-    return out
+        n = min(step, b - start)
+        torch.mul(spectrum[start : start + n, None], bank2, out=prod[:n])  # F G_k
+        z = torch.fft.ifft2(torch.view_as_complex(prod[:n]), out=resp[:n])  # (b', K, Hp, Wp)
+        a = torch.abs(z[..., be : be + h, be : be + w], out=mag[:n])  # (b', K, H, W)
+        torch.mm(a.view(n * k, h * w), pool, out=out[start : start + n].view(n * k, nr * nc))
+    return out.view(b, k, nr, nc)
 
 
 def gist_gabor(
@@ -365,8 +377,9 @@ def gist_gabor(
 
 
 def _chunk_elements(device: torch.device) -> int:
-    """Complex values per Gabor chunk: 2^22 on CPU (32 MiB in complex64), 2^25 on accelerators."""
-    return 1 << 22 if device.type == "cpu" else 1 << 25
+    """Complex values per Gabor chunk: 2^19 on CPU (4 MiB in complex64, about one 48 x 64
+    image's 32 responses, which stays in cache), 2^25 on accelerators."""
+    return 1 << 19 if device.type == "cpu" else 1 << 25
 
 
 def resize_crop(
