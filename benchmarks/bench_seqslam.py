@@ -34,6 +34,7 @@ sys.path.insert(0, str(ROOT / "tests" / "baselines"))
 
 from mspr_torch.baselines import SeqSLAM, enhance_contrast, make_velocities, trajectory_search  # noqa: E402
 from mspr_torch.data import Route, frame_tolerance_mask, list_images  # noqa: E402
+from mspr_torch.eval.metrics import evaluate_match  # noqa: E402
 from mspr_torch.paths import data_root  # noqa: E402
 from seqslam_loops import search_loop  # noqa: E402
 
@@ -81,24 +82,6 @@ def bench_speed(size: int, loop_size: int, device: torch.device, repeats: int) -
           f"({t_loop_big / 3600:.1f} h); speed-up of the batched search ~{t_loop_big / t_search:,.0f}x")
 
 
-def _recall_at_1(match, gt) -> float:
-    ok = match.answered
-    correct = torch.zeros_like(ok)
-    correct[ok] = gt[ok.nonzero().squeeze(1), match.index[ok]]
-    return float(correct.sum()) / int(gt.any(dim=1).sum())
-
-
-def _recall_at_100p(match, gt) -> float:
-    idx = match.answered.nonzero().squeeze(1)
-    cost, correct = match.cost[idx], gt[idx, match.index[idx]]
-    best = 0
-    for thr in torch.unique(cost):
-        accepted = cost <= thr
-        if bool(correct[accepted].all()):
-            best = max(best, int(accepted.sum()))
-    return best / int(gt.any(dim=1).sum())
-
-
 def bench_accuracy(pairs: list[tuple[str, str]], device: torch.device) -> None:
     folder = data_root() / "gardens_point_walking" / "GardensPointWalking"
     if not folder.is_dir():
@@ -114,8 +97,9 @@ def bench_accuracy(pairs: list[tuple[str, str]], device: torch.device) -> None:
         m = seq.match_features(feats[query_name], feats[ref_name]).cpu()
         dt = time.perf_counter() - t0
         gt = frame_tolerance_mask(len(m.index), feats[ref_name].shape[0], 2)
-        print(f"  {ref_name:>10} -> {query_name:<12} R@1 = {_recall_at_1(m, gt):.3f}  "
-              f"R@100P = {_recall_at_100p(m, gt):.3f}  ({int(m.answered.sum())} answered, "
+        metrics = evaluate_match(m, gt)
+        print(f"  {ref_name:>10} -> {query_name:<12} R@1 = {metrics.recall_at_1:.3f}  "
+              f"R@100P = {metrics.recall_at_100p:.3f}  ({metrics.n_answered} answered, "
               f"match {dt:.2f} s)")
 
 

@@ -82,6 +82,12 @@ class MethodSuite:
         if extra:
             self.extra[name] = extra
 
+    def alias(self, name: str, source: str) -> None:
+        """Record method ``source``'s results again under ``name`` (e.g. ``single_scale``)."""
+        for store in (self.matches, self.metrics, self.curves, self.error_curves):
+            store[name] = store[source]
+        self.extra[name] = dict(self.extra.get(source, {}))
+
     def table_rows(self) -> dict[str, dict]:
         """metrics.json ``methods`` block: each method's metrics plus its extra keys."""
         return {k: {**m.to_dict(), **self.extra.get(k, {})} for k, m in self.metrics.items()}
@@ -159,16 +165,10 @@ def run_methods(
             name = f"single_scale_s{scale.size}"
             suite.add(name, to_frames(matcher(scale).match), pair, window_length=scale.size)
             if k == 0:
-                suite.matches["single_scale"] = suite.matches[name]
-                suite.metrics["single_scale"] = suite.metrics[name]
-                suite.curves["single_scale"] = suite.curves[name]
-                suite.error_curves["single_scale"] = suite.error_curves[name]
-                suite.extra["single_scale"] = {"window_length": scale.size}
+                suite.alias("single_scale", name)
             if suite.metrics[name].auc > best_auc:
                 best_name, best_auc = name, suite.metrics[name].auc
-        for store in (suite.matches, suite.metrics, suite.curves, suite.error_curves):
-            store["single_scale_best"] = store[best_name]
-        suite.extra["single_scale_best"] = dict(suite.extra[best_name])
+        suite.alias("single_scale_best", best_name)
 
         suite.add("nearest_neighbour", nearest_neighbour(qry_feats, ref_feats, k=5), pair)
         finest = bank.embed_head(qry_feats, bank.keys[0]), bank.embed_head(ref_feats, bank.keys[0])

@@ -19,7 +19,6 @@ from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 
 from mspr_torch.data.route import RoutePair
-from mspr_torch.eval.export import atomic_open
 from mspr_torch.features.extract import extract_features
 from mspr_torch.features.pca import PCA
 from mspr_torch.methods import MethodSuite, run_methods
@@ -263,12 +262,6 @@ def _overridden_groups() -> set[str]:
         return set()
     overrides = HydraConfig.get().overrides.task
     return {o.lstrip("+~").split("=")[0].split(".")[0] for o in overrides}
-
-
-def write_json(path: Path, obj: Any) -> None:
-    """Atomic JSON write."""
-    with atomic_open(path) as f:
-        json.dump(obj, f, indent=2)
 
 
 __all__ = ["Features", "MethodSuite", "compute_features", "evaluate", "resolve_device", "train"]
