@@ -29,7 +29,7 @@ sys.path.insert(0, str(ROOT))
 from hydra import compose, initialize_config_dir  # noqa: E402
 
 import mspr_torch.run as run  # noqa: E402
-from mspr_torch.eval.export import atomic_open  # noqa: E402
+from mspr_torch.files import atomic_open  # noqa: E402
 
 PAIRS = {
     "gp_dl_dr": ["dataset=gardens_point", "dataset.reference=day_left", "dataset.query=day_right"],

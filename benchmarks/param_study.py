@@ -36,7 +36,7 @@ from hydra.utils import instantiate
 from omegaconf import DictConfig
 
 import mspr_torch.run as run
-from mspr_torch.eval.export import atomic_open
+from mspr_torch.files import atomic_open
 from mspr_torch.paths import PROJECT_ROOT
 from mspr_torch.studies import (
     QueryOutcomes,

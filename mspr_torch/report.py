@@ -13,8 +13,8 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 
 from mspr_torch.data.route import RoutePair
+from mspr_torch.files import atomic_open
 from mspr_torch.eval.export import (
-    atomic_open,
     format_table,
     write_matches_csv,
     write_metrics_json,

@@ -36,7 +36,7 @@ import numpy as np
 import torch
 
 from mspr_torch.eval.curves import precision_recall_curve
-from mspr_torch.eval.export import atomic_open
+from mspr_torch.files import atomic_open
 from mspr_torch.eval.metrics import auc, correct_matches, recall_at_100p
 from mspr_torch.match import Match
 from mspr_torch.scales import make_scales

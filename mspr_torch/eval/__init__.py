@@ -12,7 +12,6 @@ from mspr_torch.eval.curves import (
     precision_recall_curve,
 )
 from mspr_torch.eval.export import (
-    atomic_open,
     format_table,
     write_matches_csv,
     write_metrics_json,
@@ -39,7 +38,6 @@ __all__ = [
     "LocalisationError",
     "MethodMetrics",
     "PRCurve",
-    "atomic_open",
     "auc",
     "average_precision",
     "correct_matches",

@@ -1,29 +1,24 @@
 """Evaluation outputs, written atomically: metrics.json, PR-curve and match CSVs, console tables.
 
-Every file is written to a temporary file in the destination folder, flushed,
-fsync'ed and moved over the destination with :func:`os.replace`, so a reader sees
-either the old file or the complete new one, never a partial file, even when the
-writer raises half-way. The column and key names are the ones benchmarks read;
+Every file goes through :func:`mspr_torch.files.atomic_open`, so a reader sees
+either the old file or the complete new one, never a partial file. The column and key names are the ones benchmarks read;
 see ``docs/metrics.md``.
 """
 
 from __future__ import annotations
 
-import contextlib
 import csv
 import json
 import math
-import os
-import tempfile
-from collections.abc import Iterator, Mapping
+from collections.abc import Mapping
 from pathlib import Path
-from typing import IO
 
 import numpy as np
 import torch
 
 from mspr_torch.eval.curves import PRCurve
 from mspr_torch.eval.metrics import MethodMetrics, correct_matches
+from mspr_torch.files import atomic_open
 from mspr_torch.match import Match
 
 DATASET_KEYS = ("name", "reference", "query", "n_reference", "n_query", "tolerance")
@@ -36,40 +31,6 @@ TABLE_COLUMNS = (
     ("AP", "ap"),
     ("R@1", "recall_at_1"),
 )
-
-
-@contextlib.contextmanager
-def atomic_open(path: str | Path, mode: str = "w") -> Iterator[IO]:
-    """Open a temporary file next to ``path``; on success it replaces ``path`` atomically.
-
-    If the body raises, the temporary file is removed and ``path`` is left as it was.
-
-    Args:
-        path: destination file; its folder is created if missing.
-        mode: ``"w"`` (text, UTF-8, ``newline=""``) or ``"wb"``.
-
-    Yields:
-        The open temporary file.
-    """
-    if mode not in ("w", "wb"):
-        raise ValueError(f"mode must be 'w' or 'wb', got {mode!r}")
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        kwargs = {"encoding": "utf-8", "newline": ""} if mode == "w" else {}
-        with os.fdopen(fd, mode, **kwargs) as f:
-            yield f
-            f.flush()
-            os.fsync(f.fileno())
-        # mkstemp creates 0600 files; keep the mode of the file replaced, else rw-r--r--
-        os.chmod(tmp, path.stat().st_mode & 0o777 if path.exists() else 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp)
-        raise
-    _fsync_dir(path.parent)
 
 
 def write_metrics_json(
@@ -248,17 +209,3 @@ def _jsonable(value: object) -> object:
     if isinstance(value, float) and not math.isfinite(value):
         return None
     return value
-
-
-def _fsync_dir(folder: Path) -> None:
-    """Make the rename durable (best effort: not every platform can open a folder)."""
-    try:
-        fd = os.open(folder, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)

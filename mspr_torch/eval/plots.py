@@ -2,7 +2,7 @@
 
 The only module that imports matplotlib. Figures are drawn on the Agg canvas
 without pyplot (no global state, nothing left open) and saved atomically as PNG
-through :func:`mspr_torch.eval.export.atomic_open`. Query frames are on the x axis
+through :func:`mspr_torch.files.atomic_open`. Query frames are on the x axis
 and reference frames on the y axis in every match plot, as in the figures of Chen,
 Jacobson, Milford et al. (2014-2016); the multi-scale panels follow their per-query
 hypothesis plots (one row per scale, the final choice on top).
@@ -23,7 +23,7 @@ from matplotlib.lines import Line2D
 from matplotlib.patches import Patch
 
 from mspr_torch.eval.curves import ErrorRecallCurve, PRCurve
-from mspr_torch.eval.export import atomic_open
+from mspr_torch.files import atomic_open
 from mspr_torch.eval.metrics import (
     auc,
     correct_matches,

@@ -10,8 +10,8 @@ import os
 import pytest
 import torch
 
+from mspr_torch.files import atomic_open
 from mspr_torch.eval import (
-    atomic_open,
     evaluate_match,
     format_table,
     pr_curve,
