@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import functools
 import json
 import logging
 import resource
@@ -37,7 +38,13 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from mspr_torch.heads import HeadBank, LMNNLoss  # noqa: E402
 from mspr_torch.scales import build_tilings, make_scales  # noqa: E402
-from mspr_torch.training import knn_accuracy, split_reference, train_heads  # noqa: E402
+from mspr_torch.training import (  # noqa: E402
+    HeadTraining,
+    RefreshSchedule,
+    knn_accuracy,
+    split_reference,
+    train_heads,
+)
 from mspr_torch.training import module as trainer_module  # noqa: E402
 
 
@@ -88,9 +95,13 @@ def main() -> None:
     if device.type == "cuda":
         torch.cuda.reset_peak_memory_stats(device)
     loss = LMNNLoss(k_targets=3, max_candidates=args.max_candidates or None,
-                    candidate_slack=args.candidate_slack, refresh_every=args.refresh_every,
-                    refresh_tolerance=None if args.refresh_tolerance < 0 else args.refresh_tolerance,
-                    max_refresh_every=max(args.refresh_every, args.max_refresh_every))
+                    candidate_slack=args.candidate_slack)
+    refresh = RefreshSchedule(every=args.refresh_every,
+                              tolerance=None if args.refresh_tolerance < 0 else args.refresh_tolerance,
+                              max_every=max(args.refresh_every, args.max_refresh_every))
+    adam = functools.partial(torch.optim.Adam, lr=args.lr)
+    settings = HeadTraining(loss=loss, refresh=refresh, optimizer=adam, batch_size=args.batch_size,
+                            patience=args.patience)
     # wall time of the stages other than the steps
     spent = {"target selection": 0.0, "candidate searches": 0.0, "validation k-NN": 0.0}
 
@@ -110,11 +121,11 @@ def main() -> None:
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory() as out:
         bank = train_heads(
-            x, tilings, output_dir=out, loss=loss, lr=args.lr,
-            batch_size=args.batch_size, patience=args.patience, resume=False,
+            x, tilings, settings, output_dir=out, resume=False,
             trainer={"accelerator": "gpu" if device.type == "cuda" else "cpu",
                      "max_epochs": max_epochs, "enable_progress_bar": False,
-                     "enable_model_summary": False},
+                     "enable_model_summary": False, "log_every_n_steps": 1,
+                     "num_sanity_val_steps": 0},
         )
         done = json.loads((Path(out) / "heads_done.json").read_text())
         metrics = list(csv.DictReader(open(Path(out) / "logs" / "version_0" / "metrics.csv")))

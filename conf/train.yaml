@@ -7,6 +7,7 @@ defaults:
   - trainer: default
   - matching: sequence
   - verification: coarse_to_fine
+  - methods: default
   - baselines: seqslam
   - eval: default
   - _self_
@@ -25,6 +26,9 @@ pipeline:
   # Resample both traverses to uniform distance steps before sequence matching when
   # both carry odometry/positions: auto (median reference step), metres, or null (off).
   resample_step_m: auto
+
+# Method whose recall at 100 % precision train.py returns (the objective of sweeps).
+objective: multi_scale
 
 seed: 0
 device: auto          # auto | cpu | cuda | cuda:1 ...

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import json
 import logging
-import shutil
+import platform
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -21,7 +21,9 @@ from omegaconf import DictConfig, OmegaConf
 from mspr_torch.data.route import RoutePair
 from mspr_torch.features.extract import extract_features
 from mspr_torch.features.pca import PCA
-from mspr_torch.methods import MethodSuite, run_methods
+from mspr_torch.eval.suite import RunEvaluation, evaluate_run
+from mspr_torch.files import atomic_copy
+from mspr_torch.methods import build_inputs, run_methods
 from mspr_torch.paths import PROJECT_ROOT, data_root
 from mspr_torch.report import export_run
 from mspr_torch.scales import build_tilings
@@ -132,16 +134,9 @@ def train(cfg: DictConfig) -> float:
     bank = train_heads(
         feats.reference.to(device),
         tilings,
+        instantiate(heads_cfg),
         output_dir=out / "heads",
-        out_dim=heads_cfg.out_dim,
-        loss=instantiate(heads_cfg.loss),
-        optimizer=instantiate(heads_cfg.optimizer),
         trainer=trainer_kwargs(cfg, device),
-        batch_size=heads_cfg.batch_size,
-        val_every=int(heads_cfg.val_every),
-        val_knn_k=int(heads_cfg.val_knn_k),
-        patience=int(heads_cfg.patience),
-        min_delta=float(heads_cfg.min_delta),
         seed=int(cfg.seed),
         init_state=None if init is None else init.bank,
         extra_state={
@@ -151,9 +146,9 @@ def train(cfg: DictConfig) -> float:
         },
     )
     _publish_checkpoint(out)
-    suite = run_methods(cfg, pair, feats.reference, feats.query, bank, device)
-    export_run(cfg, out, pair, suite)
-    return float(suite.metrics["multi_scale"].recall_at_100p)
+    scored = compare_methods(cfg, pair, feats, bank, device)
+    export_run(instantiate(cfg.eval), out, pair, scored, run_info(cfg))
+    return _objective(cfg, scored)
 
 
 def evaluate(cfg: DictConfig) -> float:
@@ -177,9 +172,50 @@ def evaluate(cfg: DictConfig) -> float:
         raise ValueError(
             f"{ckpt_path}: heads take {ckpt.bank.in_dim}-d features, PCA gives {feats.pca.out_dim}-d"
         )
-    suite = run_methods(cfg, pair, feats.reference, feats.query, ckpt.bank.to(device), device)
-    export_run(cfg, out, pair, suite)
-    return float(suite.metrics["multi_scale"].recall_at_100p)
+    scored = compare_methods(cfg, pair, feats, ckpt.bank, device)
+    export_run(instantiate(cfg.eval), out, pair, scored, run_info(cfg))
+    return _objective(cfg, scored)
+
+
+def compare_methods(
+    cfg: DictConfig, pair: RoutePair, feats: Features, bank, device: torch.device
+) -> RunEvaluation:
+    """Run every method of ``cfg.methods`` on the same inputs and score each.
+
+    Args:
+        cfg: the run config (``methods``, ``matching``, ``pipeline``, ``scales.unit``).
+        pair: the route pair. feats: PCA features of both traverses.
+        bank: the trained heads. device: where matching runs.
+    """
+    inputs = build_inputs(
+        pair, feats.reference, feats.query, bank, instantiate(cfg.matching), device,
+        center_traverses=bool(cfg.pipeline.center_per_traverse),
+        resample_step_m=cfg.pipeline.resample_step_m,
+        scale_unit=cfg.scales.unit,
+    )
+    methods = {name: instantiate(node) for name, node in cfg.methods.items()}
+    return evaluate_run(run_methods(methods, inputs), pair)
+
+
+def run_info(cfg: DictConfig) -> dict[str, Any]:
+    """The ``run`` block of ``metrics.json``: what produced the figures."""
+    scales = OmegaConf.to_container(cfg.scales, resolve=True)
+    return {
+        "features": cfg.features.name,
+        "scales": scales.get("scales", {}).get("records"),
+        "scale_unit": scales.get("unit"),
+        "seed": int(cfg.seed),
+        "device": str(cfg.device),
+        "torch": torch.__version__,
+        "python": platform.python_version(),
+    }
+
+
+def _objective(cfg: DictConfig, scored: RunEvaluation) -> float:
+    """The sweep objective: recall at 100 % precision of method ``cfg.objective``."""
+    if cfg.objective not in scored.methods:
+        raise ValueError(f"objective={cfg.objective!r} is not a result of this run; results: {list(scored.methods)}")
+    return float(scored.methods[cfg.objective].metrics.recall_at_100p)
 
 
 def _tilings(cfg: DictConfig, scales, pair: RoutePair):
@@ -215,9 +251,7 @@ def _checkpoint_file(path: str | Path) -> Path:
 def _publish_checkpoint(out: Path) -> None:
     """Copy the best head checkpoint to ``<run>/heads.ckpt`` atomically."""
     done = json.loads((out / "heads" / "heads_done.json").read_text())
-    tmp = out / f".{CHECKPOINT_NAME}.tmp"
-    shutil.copyfile(done["best"], tmp)
-    tmp.replace(out / CHECKPOINT_NAME)
+    atomic_copy(done["best"], out / CHECKPOINT_NAME)
 
 
 def _merge_saved(
@@ -260,8 +294,10 @@ def _overridden_groups() -> set[str]:
 
     if not HydraConfig.initialized():  # called from a notebook or a test, not the CLI
         return set()
-    overrides = HydraConfig.get().overrides.task
-    return {o.lstrip("+~").split("=")[0].split(".")[0] for o in overrides}
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    overrides = OverridesParser.create().parse_overrides(list(HydraConfig.get().overrides.task))
+    return {o.key_or_group.split(".")[0] for o in overrides}
 
 
-__all__ = ["Features", "MethodSuite", "compute_features", "evaluate", "resolve_device", "train"]
+__all__ = ["Features", "compare_methods", "compute_features", "evaluate", "resolve_device", "train"]

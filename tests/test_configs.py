@@ -19,14 +19,15 @@ def options(group: str) -> list[str]:
 
 def test_groups_have_options():
     for group in ("dataset", "features", "scales", "heads", "trainer", "matching",
-                  "verification", "baselines", "eval"):
+                  "verification", "methods", "baselines", "eval"):
         assert options(group), f"conf/{group}/ has no option"
 
 
 @pytest.mark.parametrize("option", options("verification"))
 def test_verification_options_build(option, tmp_path):
     cfg = compose_config("train", [f"verification={option}"], tmp_path)
-    assert isinstance(instantiate(cfg.verification, matcher=instantiate(cfg.matching)), CoarseToFine)
+    build = instantiate(cfg.verification)  # _partial_: the matcher comes at run time
+    assert isinstance(build(matcher=instantiate(cfg.matching)), CoarseToFine)
 
 
 @pytest.mark.parametrize("option", options("scales"))
@@ -78,5 +79,6 @@ def test_experiments_compose(option, tmp_path):
     cfg = compose_config("train", [f"+experiment={option}"], tmp_path)
     assert cfg.features.name == "gist"
     if option == "paper":
-        assert cfg.verification.mode == "paper" and cfg.verification.partial is False
+        assert cfg.verification.rule._target_.endswith("PaperRule")
+        assert cfg.verification.hierarchy._target_.endswith("FullHierarchy")
         assert not cfg.pipeline.center_per_traverse

@@ -9,7 +9,8 @@ import torch
 from hydra.utils import instantiate
 
 import mspr_torch.run as run
-from mspr_torch.data.synthetic import load_synthetic, save_as_folders
+from mspr_torch.data.synthetic import load_synthetic
+from mspr_torch.data.writers import save_as_folders
 from mspr_torch.scales import build_tilings
 from mspr_torch.training import knn_accuracy, load_head_checkpoint, split_reference
 from tests.helpers import FAST, compose_config

@@ -1,5 +1,6 @@
 # Evaluation outputs of a run (metrics: docs/metrics.md). The ground-truth tolerance
 # belongs to the dataset and lives in conf/dataset/*.yaml, not here.
+_target_: mspr_torch.report.ExportSettings
 metrics_json: metrics.json        # {"dataset": ..., "methods": ...}
 pr_curves_csv: pr_curves.csv      # method, threshold, precision, recall
 matches_csv: matches.csv          # method, query, reference, cost, correct; null to skip

@@ -1,7 +1,8 @@
-# One LMNN Mahalanobis head per (scale, offset) tiling, all trained together by
-# mspr_torch.training.train_heads(ref_features, tilings, out_dim=..., loss=instantiate(loss),
-# optimizer=instantiate(optimizer), batch_size=..., val_every=..., val_knn_k=...,
-# patience=..., trainer=cfg.trainer, ...).
+# How the LMNN Mahalanobis heads are trained (one per (scale, offset) tiling, all
+# together): instantiate(cfg.heads) builds one mspr_torch.training.HeadTraining, which
+# run.train passes to mspr_torch.training.train_heads. A key HeadTraining (or a nested
+# object) does not take fails when it is built; keys left out take its defaults.
+_target_: mspr_torch.training.HeadTraining
 out_dim: null          # null: square L (E = P); an int E < P: low-rank heads
 loss:
   _target_: mspr_torch.heads.LMNNLoss
@@ -10,14 +11,16 @@ loss:
   push_weight: 0.5     # mu: pull weighted (1 - mu), push mu (Weinberger et al. 2005)
   max_chunk_elements: 16777216   # size of one (H, anchors, N) block of the impostor search
   # Active set (Weinberger & Saul 2009): impostors within (1 + slack)(max_j d(i,j) + margin),
-  # searched densely on the current metric every refresh_every epochs; steps use only these.
+  # searched densely on the current metric as `refresh` says; steps use only these.
   # Exact while no active impostor is missed (logged: train/impostors_missed*). null: dense every step.
   max_candidates: 64   # cap K per (head, frame); steps cost what the rows hold (-1 padding is dropped)
   candidate_slack: 0.5 # relative extra radius (covers distances scaling by up to sqrt(1.5) between searches)
-  refresh_every: 1     # epochs between dense searches (the first interval when refresh_tolerance is set)
-  refresh_tolerance: 0.001  # adapt: double the interval while the replaced set missed <= 0.1 % of active
-                            # terms, halve it otherwise (logged: train/refresh_every); null: fixed interval
-  max_refresh_every: 8 # longest adapted interval, epochs
+refresh:
+  _target_: mspr_torch.training.RefreshSchedule
+  every: 1             # epochs between dense searches (the first interval when tolerance is set)
+  tolerance: 0.001     # adapt: double the interval while the replaced set missed <= 0.1 % of active
+                       # terms, halve it otherwise (logged: train/refresh_every); null: fixed interval
+  max_every: 8         # longest adapted interval, epochs
 optimizer:
   _target_: torch.optim.Adam
   _partial_: true      # params come from the head bank

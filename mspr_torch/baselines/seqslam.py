@@ -35,6 +35,7 @@ import torch
 import torch.nn.functional as F
 
 from mspr_torch.data.route import Route
+from mspr_torch.features.pixels import patch_normalise
 from mspr_torch.match import Match
 
 WindowMode = Literal["centered", "end"]
@@ -95,7 +96,7 @@ def seqslam_preprocess(
     out = np.empty((images.shape[0], h, w), dtype=np.uint8)
     for i, img in enumerate(images):
         out[i] = _downsample_gray(img, h, w)
-    return _patch_normalise(out, patch_size)
+    return _quantised_patches(out, patch_size)
 
 
 def _check_image_size(image_size: Sequence[int], patch_size: int) -> tuple[int, int]:
@@ -120,22 +121,20 @@ def _downsample_gray(image: np.ndarray, h: int, w: int) -> np.ndarray:
     return cv2.resize(image, (w, h), interpolation=cv2.INTER_AREA)
 
 
-def _patch_normalise(gray: np.ndarray, patch_size: int) -> torch.Tensor:
-    """(N, h, w) uint8 -> (N, h * w) float32, OpenSeqSLAM's patch normalisation (mode 1)."""
+def _quantised_patches(gray: np.ndarray, patch_size: int) -> torch.Tensor:
+    """(N, h, w) uint8 -> (N, h * w) float32, OpenSeqSLAM's patch normalisation (mode 1).
+
+    The z-scores of :func:`~mspr_torch.features.pixels.patch_normalise` in float64
+    (the uint8 patch sums are exact; a non-constant patch has std >= 1 / patch_size,
+    far above its constant-patch threshold), stored as ``127 + round(z)`` in [0, 255].
+    """
     n, h, w = gray.shape
-    s = patch_size
-    x = torch.from_numpy(gray).double()
-    # [N, h, w] -> [N, h/s, s, w/s, s] -> [N, h/s, w/s, s*s]: one row per patch
-    patches = x.view(n, h // s, s, w // s, s).permute(0, 1, 3, 2, 4).reshape(n, h // s, w // s, s * s)
-    mean = patches.mean(dim=-1, keepdim=True)
-    std = patches.std(dim=-1, keepdim=True)  # sample std, as MATLAB's std
-    z = torch.where(std > 0, (patches - mean) / std.clamp_min(1e-300), torch.zeros_like(patches))
+    x = torch.from_numpy(gray).double()[:, None]  # [N, h, w] -> [N, 1, h, w]
+    z = patch_normalise(x, patch_size, statistics="torch")
     # MATLAB rounds half away from zero; torch.round rounds half to even.
     z = torch.sign(z) * torch.floor(z.abs() + 0.5)
     normed = (127.0 + z).clamp(0.0, 255.0)
-    # [N, h/s, w/s, s*s] -> [N, h/s, w/s, s, s] -> [N, h/s, s, w/s, s] -> [N, h*w]
-    normed = normed.view(n, h // s, w // s, s, s).permute(0, 1, 3, 2, 4).reshape(n, h * w)
-    return normed.float()
+    return normed.reshape(n, h * w).float()  # [N, 1, h, w] -> [N, h*w], row-major pixels
 
 
 def preprocess_route(
@@ -150,7 +149,7 @@ def preprocess_route(
     gray = np.empty((len(route), h, w), dtype=np.uint8)
     for i, img in enumerate(route.iter_images()):
         gray[i] = _downsample_gray(img, h, w)
-    return _patch_normalise(gray, patch_size)
+    return _quantised_patches(gray, patch_size)
 
 
 # --------------------------------------------------------------------------- difference matrix

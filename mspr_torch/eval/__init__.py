@@ -8,8 +8,8 @@ Definitions of every metric: ``docs/metrics.md``.
 from mspr_torch.eval.curves import (
     ErrorRecallCurve,
     PRCurve,
-    error_recall_curve,
-    precision_recall_curve,
+    sweep_error_recall,
+    sweep_precision_recall,
 )
 from mspr_torch.eval.export import (
     format_table,
@@ -42,15 +42,15 @@ __all__ = [
     "average_precision",
     "correct_matches",
     "error_recall",
-    "error_recall_curve",
     "evaluate_match",
     "format_table",
     "localisation_error",
     "pr_curve",
-    "precision_recall_curve",
     "recall_at_1",
     "recall_at_100p",
     "recall_at_k",
+    "sweep_error_recall",
+    "sweep_precision_recall",
     "threshold_at_100p",
     "write_matches_csv",
     "write_metrics_json",

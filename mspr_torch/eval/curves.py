@@ -4,10 +4,12 @@ Each query frame gets at most one hypothesis (a reference frame and a cost, lowe
 is more confident). Accepting every hypothesis whose cost is at most a threshold
 and sweeping that threshold over every distinct cost gives the precision-recall
 curve used by Chen, Jacobson, Milford et al. (2014-2016) and the error-recall
-curve (localisation error of the accepted matches). The functions here work on
-the flat arrays of *answered* query frames; :mod:`mspr_torch.eval.metrics` builds
-them from a :class:`~mspr_torch.match.Match` and a ground-truth mask. Exact
-definitions: ``docs/metrics.md``.
+curve (localisation error of the accepted matches). The sweeps here
+(:func:`sweep_precision_recall`, :func:`sweep_error_recall`) work on the flat arrays
+of *answered* query frames; :func:`mspr_torch.eval.metrics.pr_curve` and
+:func:`mspr_torch.eval.metrics.error_recall` build them from a
+:class:`~mspr_torch.match.Match` and a ground-truth mask. Exact definitions:
+``docs/metrics.md``.
 """
 
 from __future__ import annotations
@@ -72,12 +74,13 @@ class ErrorRecallCurve:
         return int(self.thresholds.numel())
 
 
-def precision_recall_curve(
+def sweep_precision_recall(
     cost: torch.Tensor, correct: torch.Tensor, n_with_ground_truth: int
 ) -> PRCurve:
     """Sweep a cost threshold over the answered query frames.
 
-    Ties are accepted together: there is one point per distinct cost.
+    The core of :func:`mspr_torch.eval.metrics.pr_curve`, which takes a Match. Ties
+    are accepted together: there is one point per distinct cost.
 
     Args:
         cost: (A,) finite costs of the A answered query frames; lower = more confident.
@@ -99,7 +102,7 @@ def precision_recall_curve(
     return PRCurve(thresholds, precision, recall, n_accepted, n_correct)
 
 
-def error_recall_curve(
+def sweep_error_recall(
     cost: torch.Tensor,
     correct: torch.Tensor,
     error: torch.Tensor,
@@ -108,11 +111,13 @@ def error_recall_curve(
 ) -> ErrorRecallCurve:
     """Mean and median localisation error of the accepted matches at every distinct cost.
 
+    The core of :func:`mspr_torch.eval.metrics.error_recall`, which takes a Match.
+
     Args:
         cost: (A,) finite costs of the answered query frames.
         correct: (A,) bool, whether each hypothesis is correct.
         error: (A,) float localisation error of each hypothesis, NaN where undefined.
-        n_with_ground_truth: the recall denominator (see :func:`precision_recall_curve`).
+        n_with_ground_truth: the recall denominator (see :func:`sweep_precision_recall`).
         unit: ``"m"`` or ``"frames"``.
 
     Returns:

@@ -21,8 +21,8 @@ import torch
 from mspr_torch.eval.curves import (
     ErrorRecallCurve,
     PRCurve,
-    error_recall_curve,
-    precision_recall_curve,
+    sweep_error_recall,
+    sweep_precision_recall,
 )
 from mspr_torch.match import Match
 
@@ -108,10 +108,7 @@ def pr_curve(match: Match, ground_truth: torch.Tensor) -> PRCurve:
         ground truth, answered or not.
     """
     match, gt = _check_inputs(match, ground_truth)
-    answered = match.answered
-    return precision_recall_curve(
-        match.cost[answered], _correct(match, gt)[answered], int(gt.any(dim=1).sum())
-    )
+    return _pr_curve(match, gt, _correct(match, gt))
 
 
 def recall_at_100p(curve: PRCurve) -> float:
@@ -149,7 +146,7 @@ def recall_at_1(match: Match, ground_truth: torch.Tensor) -> float:
         ground_truth: (Q, R) bool.
     """
     match, gt = _check_inputs(match, ground_truth)
-    return float(_correct(match, gt).sum()) / int(gt.any(dim=1).sum())
+    return float(_correct(match, gt).sum()) / _n_with_ground_truth(gt)
 
 
 def recall_at_k(ranked: torch.Tensor, ground_truth: torch.Tensor, k: int) -> float:
@@ -219,11 +216,11 @@ def error_recall(
     match, gt = _check_inputs(match, ground_truth, query_positions_m, reference_positions_m)
     loc = _localisation_error(match, gt, query_positions_m, reference_positions_m)
     answered = match.answered
-    return error_recall_curve(
+    return sweep_error_recall(
         match.cost[answered],
         _correct(match, gt)[answered],
         loc.error[answered],
-        int(gt.any(dim=1).sum()),
+        _n_with_ground_truth(gt),
         loc.unit,
     )
 
@@ -250,8 +247,8 @@ def evaluate_match(
     match, gt = _check_inputs(match, ground_truth, query_positions_m, reference_positions_m)
     correct = _correct(match, gt)
     answered = match.answered
-    n_gt = int(gt.any(dim=1).sum())
-    curve = precision_recall_curve(match.cost[answered], correct[answered], n_gt)
+    n_gt = _n_with_ground_truth(gt)
+    curve = _pr_curve(match, gt, correct)
     loc = _localisation_error(match, gt, query_positions_m, reference_positions_m)
 
     tau = threshold_at_100p(curve)
@@ -363,10 +360,21 @@ def _correct(match: Match, gt: torch.Tensor) -> torch.Tensor:
     return match.answered & gt[q, match.index.clamp(min=0)]
 
 
+def _n_with_ground_truth(gt: torch.Tensor) -> int:
+    """Query frames with a non-empty ground-truth set: the recall denominator."""
+    return int(gt.any(dim=1).sum())
+
+
+def _pr_curve(match: Match, gt: torch.Tensor, correct: torch.Tensor) -> PRCurve:
+    """The sweep over the answered frames (inputs checked; ``correct`` from :func:`_correct`)."""
+    answered = match.answered
+    return sweep_precision_recall(match.cost[answered], correct[answered], _n_with_ground_truth(gt))
+
+
 def _recall_at_k(ranked: torch.Tensor, gt: torch.Tensor, k: int) -> float:
     top = ranked[:, :k]  # (Q, k)
     hit = gt.gather(1, top.clamp(min=0)) & (top >= 0)  # (Q, k)
-    return float(hit.any(dim=1).sum()) / int(gt.any(dim=1).sum())
+    return float(hit.any(dim=1).sum()) / _n_with_ground_truth(gt)
 
 
 def _localisation_error(

@@ -17,6 +17,7 @@ from pathlib import Path
 import matplotlib
 import numpy as np
 import torch
+from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
@@ -57,10 +58,8 @@ def plot_pr_curves(
     Returns:
         ``path``.
     """
-    if not curves:
-        raise ValueError("curves is empty; nothing to plot")
-    fig = _figure((6.4, 4.8))
-    ax = fig.add_subplot()
+    _check_not_empty(curves, "curves")
+    fig, ax = _figure_with_axes((6.4, 4.8))
     for i, (name, curve) in enumerate(curves.items()):
         if not isinstance(curve, PRCurve):
             raise ValueError(f"curves[{name!r}] must be a PRCurve, got {type(curve).__name__}")
@@ -118,8 +117,7 @@ def plot_ground_truth(
     answered = index >= 0
     accepted = answered & (cost <= tau)
     n_q, n_r = ground_truth.shape
-    fig = _figure((7.2, 6.0))
-    ax = fig.add_subplot()
+    fig, ax = _figure_with_axes((7.2, 6.0))
     gt_img, _ = _downsample(ground_truth.detach().cpu().T, max_pixels, "max")  # (R, Q)
     ax.imshow(
         gt_img, cmap="Greys", vmin=0, vmax=3, origin="lower", aspect="auto",
@@ -191,8 +189,7 @@ def plot_cost_matrix(
     img, _ = _downsample(cost.T, max_pixels, "min")  # (R', Q') image: y = reference
     finite = img[np.isfinite(img)]
     vmin, vmax = np.percentile(finite, [2, 98]) if finite.size else (0.0, 1.0)
-    fig = _figure((7.2, 6.0))
-    ax = fig.add_subplot()
+    fig, ax = _figure_with_axes((7.2, 6.0))
     cmap = matplotlib.colormaps["viridis"].with_extremes(bad="0.75")
     extent = (query_offset - 0.5, query_offset + n_rows - 0.5,
               reference_offset - 0.5, reference_offset + n_cols - 0.5)
@@ -333,13 +330,11 @@ def plot_error_recall(
     """
     if statistic not in ("median", "mean", "both"):
         raise ValueError(f"statistic must be 'median', 'mean' or 'both', got {statistic!r}")
-    if not curves:
-        raise ValueError("curves is empty; nothing to plot")
+    _check_not_empty(curves, "curves")
     units = {c.unit for c in curves.values()}
     if len(units) != 1:
         raise ValueError(f"all curves must share one error unit, got {sorted(units)}")
-    fig = _figure((6.4, 4.8))
-    ax = fig.add_subplot()
+    fig, ax = _figure_with_axes((6.4, 4.8))
     for i, (name, curve) in enumerate(curves.items()):
         color = _COLORS[i % len(_COLORS)]
         recall = curve.recall.numpy()
@@ -368,6 +363,17 @@ def _figure(size: tuple[float, float]) -> Figure:
     fig = Figure(figsize=size)
     FigureCanvasAgg(fig)
     return fig
+
+
+def _figure_with_axes(size: tuple[float, float]) -> tuple[Figure, Axes]:
+    """A figure of ``size`` inches holding one axes."""
+    fig = _figure(size)
+    return fig, fig.add_subplot()
+
+
+def _check_not_empty(items: Mapping, name: str) -> None:
+    if not items:
+        raise ValueError(f"{name} is empty; nothing to plot")
 
 
 def _save(fig: Figure, path: str | Path, dpi: int, tight: bool = True) -> Path:
@@ -455,10 +461,8 @@ def plot_study(
     Returns:
         ``path``.
     """
-    if not lines:
-        raise ValueError("lines is empty; nothing to plot")
-    fig = _figure((6.4, 4.8))
-    ax = fig.add_subplot()
+    _check_not_empty(lines, "lines")
+    fig, ax = _figure_with_axes((6.4, 4.8))
     n = len(lines)
     for i, (label, series) in enumerate(lines.items()):
         if len(series) != 4 or len({len(s) for s in series}) != 1:

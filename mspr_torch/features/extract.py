@@ -3,9 +3,9 @@
 Like hloc's ``extract_features.main``, this stage skips work already done: the
 features of a route are cached in one file keyed by the route's content
 fingerprint, the backbone class and its ``config()``, the output dimension and
-the cache format version. Files are written atomically (temp file +
-``os.replace``) and verified on load (header, key, size, checksum); a stale or
-corrupt file is rebuilt with a logged warning.
+the cache format version. Files are written atomically
+(:func:`mspr_torch.files.atomic_open`) and verified on load (header, key, size,
+checksum); a stale or corrupt file is rebuilt with a logged warning.
 
 Cache file layout: 8-byte magic ``MSPRFEAT``, little-endian uint32 header length,
 a UTF-8 JSON header (format, key, shape, dtype, sha256 of the payload, and the key
@@ -17,9 +17,7 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
-import os
 import struct
-import tempfile
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
@@ -29,6 +27,7 @@ from tqdm.auto import tqdm
 
 from mspr_torch.data.route import Route
 from mspr_torch.features.base import Backbone, to_tensor
+from mspr_torch.files import atomic_open
 
 log = logging.getLogger(__name__)
 
@@ -176,9 +175,7 @@ def _compute(
 
 
 def write_cache(path: Path, feats: torch.Tensor, *, key: str, key_data: dict | None = None) -> None:
-    """Write (N, D) features atomically (temp file in the same folder + ``os.replace``)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
+    """Write (N, D) features atomically (:func:`mspr_torch.files.atomic_open`)."""
     payload = np.ascontiguousarray(feats.detach().cpu().numpy().astype("<f4", copy=False))
     header = {
         "format": CACHE_FORMAT_VERSION,
@@ -189,17 +186,9 @@ def write_cache(path: Path, feats: torch.Tensor, *, key: str, key_data: dict | N
         "key_data": key_data,
     }
     head = json.dumps(header, sort_keys=True, default=str).encode()
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(_MAGIC + struct.pack("<I", len(head)) + head)
-            f.write(payload.tobytes())
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_open(path, "wb") as f:
+        f.write(_MAGIC + struct.pack("<I", len(head)) + head)
+        f.write(payload.tobytes())
 
 
 def read_cache(path: Path, *, key: str, shape: tuple[int, int]) -> torch.Tensor:

@@ -85,34 +85,58 @@ class PixelsBackbone(Backbone):
         return gray.flatten(1)  # [B,1,H,W] -> [B,H*W]
 
 
-def patch_normalise(images: torch.Tensor, patch_size: int, *, eps: float = 1e-6) -> torch.Tensor:
+def patch_normalise(
+    images: torch.Tensor, patch_size: int, *, eps: float = 1e-6, statistics: str = "sums"
+) -> torch.Tensor:
     """Normalise each non-overlapping patch to zero mean, unit sample std.
 
     Partial patches at the bottom/right border are normalised over their own
     pixels; patches with std < ``eps`` (or a single pixel) become 0.
 
     Args:
-        images: (B, 1, H, W) float.
+        images: (B, C, H, W) float, e.g. (B, 1, H, W) grayscale.
         patch_size: patch side s in pixels.
         eps: std threshold for a constant patch.
+        statistics: how each patch's mean and std are computed. The two agree up to
+            rounding; each caller keeps its own so that its results stay the same to
+            the last bit (SeqSLAM rounds the z-scores to integers, where one ulp can
+            move a value that lies on a half). ``"sums"``: ``mean = sum / count``, then
+            ``std = sqrt(sum((p - mean)^2) / (count - 1))`` (:class:`PixelsBackbone`).
+            ``"torch"``: :meth:`torch.Tensor.mean` and :meth:`torch.Tensor.std` (Welford)
+            over each patch, which needs ``patch_size`` to divide H and W
+            (:func:`mspr_torch.baselines.seqslam.seqslam_preprocess`).
 
     Returns:
-        (B, 1, H, W), same dtype and device.
+        (B, C, H, W) z-scores, same dtype and device.
     """
+    if statistics not in ("sums", "torch"):
+        raise ValueError(f"statistics must be 'sums' or 'torch', got {statistics!r}")
     b, c, h, w = images.shape
     s = patch_size
     nh, nw = -(-h // s), -(-w // s)  # ceil
     pad_h, pad_w = nh * s - h, nw * s - w
+    if statistics == "torch" and (pad_h or pad_w):
+        raise ValueError(
+            f'statistics="torch" needs patch_size to divide the image size {h} x {w}, '
+            f"got {patch_size}"
+        )
     x = F.pad(images, (0, pad_w, 0, pad_h))
-    valid = F.pad(torch.ones_like(images[:1, :1]), (0, pad_w, 0, pad_h))
     # [B,C,nh*s,nw*s] -> [B,C,nh,s,nw,s]
     x = x.view(b, c, nh, s, nw, s)
-    valid = valid.view(1, 1, nh, s, nw, s)
-    count = valid.sum(dim=(3, 5), keepdim=True)  # [1,1,nh,1,nw,1]
-    mean = x.sum(dim=(3, 5), keepdim=True) / count
-    centred = (x - mean) * valid
-    var = centred.square().sum(dim=(3, 5), keepdim=True) / (count - 1).clamp_min(1)
-    std = var.sqrt()
+    if statistics == "sums":
+        valid = F.pad(torch.ones_like(images[:1, :1]), (0, pad_w, 0, pad_h))
+        valid = valid.view(1, 1, nh, s, nw, s)
+        count = valid.sum(dim=(3, 5), keepdim=True)  # [1,1,nh,1,nw,1]
+        mean = x.sum(dim=(3, 5), keepdim=True) / count
+        centred = (x - mean) * valid
+        var = centred.square().sum(dim=(3, 5), keepdim=True) / (count - 1).clamp_min(1)
+        std = var.sqrt()
+    else:
+        # [B,C,nh,s,nw,s] -> [B,C,nh,nw,s,s] -> [B,C,nh,nw,s*s]: one row per patch
+        rows = x.permute(0, 1, 2, 4, 3, 5).reshape(b, c, nh, nw, s * s)
+        mean = rows.mean(dim=-1, keepdim=True).view(b, c, nh, 1, nw, 1)  # [B,C,nh,1,nw,1]
+        std = rows.std(dim=-1, keepdim=True).view(b, c, nh, 1, nw, 1)  # sample std
+        centred = x - mean
     z = torch.where(std >= eps, centred / std.clamp_min(eps), torch.zeros_like(centred))
     # [B,C,nh,s,nw,s] -> [B,C,nh*s,nw*s] -> crop the padding
     return z.reshape(b, c, nh * s, nw * s)[:, :, :h, :w]

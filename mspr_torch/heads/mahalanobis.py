@@ -10,6 +10,8 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from mspr_torch.distances import gram_sq_dist
+
 
 def identity_init(out_dim: int, in_dim: int, dtype: torch.dtype | None = None) -> torch.Tensor:
     """(E, P) initial L: the identity, or its first E rows when E < P.
@@ -21,21 +23,6 @@ def identity_init(out_dim: int, in_dim: int, dtype: torch.dtype | None = None) -
     if out_dim > in_dim:
         raise ValueError(f"out_dim must be <= in_dim ({in_dim}), got {out_dim}")
     return torch.eye(out_dim, in_dim, dtype=dtype)
-
-
-def pairwise_sq_dist(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-    """Squared Euclidean distances between rows, batched over leading dims.
-
-    Args:
-        a: (..., Q, E).  b: (..., R, E).
-
-    Returns:
-        (..., Q, R) squared distances, clamped at 0; lower is closer.
-    """
-    sq_a = (a * a).sum(-1)  # (..., Q)
-    sq_b = (b * b).sum(-1)  # (..., R)
-    d = sq_a.unsqueeze(-1) + sq_b.unsqueeze(-2) - 2.0 * (a @ b.transpose(-1, -2))
-    return d.clamp_min_(0.0)
 
 
 class MahalanobisHead(nn.Module):
@@ -82,7 +69,7 @@ class MahalanobisHead(nn.Module):
 
     def distance(self, query: torch.Tensor, ref: torch.Tensor) -> torch.Tensor:
         """Args: query: (Q, P).  ref: (R, P).  Returns: (Q, R) squared Mahalanobis distances."""
-        return pairwise_sq_dist(self(query), self(ref))
+        return gram_sq_dist(self(query), self(ref))
 
     def extra_repr(self) -> str:
         return f"in_dim={self.in_dim}, out_dim={self.out_dim}"

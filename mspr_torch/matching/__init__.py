@@ -3,8 +3,8 @@
 from mspr_torch.matching.distances import (
     CenteredPair,
     center_per_traverse,
-    local_contrast,
     pairwise_sq_dist,
+    sliding_zscore,
     zscore_rows,
 )
 from mspr_torch.matching.resample import ResampledTraverse, match_to_frames, resample_by_distance
@@ -25,13 +25,13 @@ __all__ = [
     "SequenceMatcher",
     "anchor_offset",
     "center_per_traverse",
-    "local_contrast",
     "match_to_frames",
     "pairwise_sq_dist",
     "resample_by_distance",
     "sequence_cost",
     "sequence_cost_speeds",
     "served_frames",
+    "sliding_zscore",
     "speed_offsets",
     "zscore_rows",
 ]

@@ -11,9 +11,10 @@ Normalisations offered here, all optional:
 * :func:`center_per_traverse` subtracts each traverse's own mean feature (removes the
   global appearance shift between e.g. day and night traverses);
 * :func:`zscore_rows` z-scores each query frame's distances over all references;
-* :func:`local_contrast` is SeqSLAM's local contrast enhancement along the
-  reference axis (helps on routes with long look-alike stretches, hurts on densely
-  sampled routes).
+* :func:`sliding_zscore` z-scores each distance against a window of references
+  around it, a local contrast enhancement in the spirit of SeqSLAM's (helps on routes
+  with long look-alike stretches, hurts on densely sampled routes). OpenSeqSLAM's
+  exact enhancement is :func:`mspr_torch.baselines.seqslam.enhance_contrast`.
 """
 
 from __future__ import annotations
@@ -22,6 +23,14 @@ from typing import NamedTuple
 
 import torch
 import torch.nn.functional as F
+
+# matching's distance matrices; defined once, below heads and matching
+from mspr_torch.distances import (  # noqa: F401
+    augment_query,
+    augment_ref,
+    pairwise_sq_dist,
+    sq_dist_from_augmented,
+)
 
 
 class CenteredPair(NamedTuple):
@@ -55,64 +64,6 @@ def check_pair(query: torch.Tensor, ref: torch.Tensor) -> None:
         )
 
 
-def augment_query(query: torch.Tensor) -> torch.Tensor:
-    """(..., Q, E) -> (..., Q, E + 2) rows ``[-2 q, |q|^2, 1]`` (see :func:`augment_ref`)."""
-    sq = (query * query).sum(-1, keepdim=True)  # [..., Q, 1]
-    return torch.cat([query * -2, sq, torch.ones_like(sq)], dim=-1)
-
-
-def augment_ref(ref: torch.Tensor) -> torch.Tensor:
-    """(..., R, E) -> (..., R, E + 2) rows ``[r, 1, |r|^2]``.
-
-    ``augment_query(q) @ augment_ref(r).T = |q|^2 + |r|^2 - 2 q.r``: the whole squared
-    distance comes out of one matrix product, with no pass over the (Q, R) result to
-    add the norms.
-    """
-    sq = (ref * ref).sum(-1, keepdim=True)  # [..., R, 1]
-    return torch.cat([ref, torch.ones_like(sq), sq], dim=-1)
-
-
-def sq_dist_from_augmented(
-    query_aug: torch.Tensor, ref_aug: torch.Tensor, out: torch.Tensor | None = None
-) -> torch.Tensor:
-    """Squared distances from :func:`augment_query` / :func:`augment_ref` rows, clamped at 0.
-
-    Args:
-        query_aug: (B, Q, E + 2). ref_aug: (B, R, E + 2).
-        out: optional (B, Q, R) destination (a view with unit column stride is fine).
-
-    Returns:
-        (B, Q, R) squared distances (``out`` when given).
-    """
-    # NT product, as torch.mm(q, r.T): ref_aug stays row-major.
-    dist = torch.bmm(query_aug, ref_aug.transpose(1, 2), out=out)
-    return dist.clamp_min_(0)
-
-
-def pairwise_sq_dist(query: torch.Tensor, ref: torch.Tensor) -> torch.Tensor:
-    """Squared Euclidean distances between all query and reference embeddings.
-
-    One (batched) matrix product of augmented rows ``[-2 q, |q|^2, 1] . [r, 1, |r|^2]``
-    = ``|q|^2 + |r|^2 - 2 q r^T`` (E + 2 instead of E multiply-adds per entry, and no
-    extra pass to add the norms), clamped at 0 in place (rounding can make the
-    expansion slightly negative for near-identical vectors). The rounding error is
-    about ``E * eps * (|q|^2 + |r|^2)``, as for any expansion-based distance.
-
-    Args:
-        query: (..., Q, E) query embeddings (e.g. (M, Q, E) for M offset heads).
-        ref: (..., R, E) reference embeddings with the same leading dims.
-
-    Returns:
-        (..., Q, R) squared distances, dtype and device of the inputs; lower is closer.
-    """
-    check_pair(query, ref)
-    lead = query.shape[:-2]
-    q = query.reshape(-1, *query.shape[-2:])  # [..., Q, E] -> [B, Q, E]
-    r = ref.reshape(-1, *ref.shape[-2:])  # [..., R, E] -> [B, R, E]
-    dist = sq_dist_from_augmented(augment_query(q), augment_ref(r))  # [B, Q, R]
-    return dist.reshape(*lead, q.shape[-2], r.shape[-2])
-
-
 def center_per_traverse(query: torch.Tensor, ref: torch.Tensor) -> CenteredPair:
     """Subtract each traverse's own mean feature (a feature-level normalisation).
 
@@ -127,28 +78,74 @@ def center_per_traverse(query: torch.Tensor, ref: torch.Tensor) -> CenteredPair:
     return CenteredPair(query - query.mean(-2, keepdim=True), ref - ref.mean(-2, keepdim=True))
 
 
-def zscore_rows(dist: torch.Tensor, eps: float = 1e-8) -> torch.Tensor:
-    """Z-score each query row over all references: ``(d - mean_r) / std_r``.
+def zscore_rows(
+    dist: torch.Tensor,
+    eps: float = 1e-8,
+    *,
+    ignore_inf: bool = False,
+    statistics: str = "sums",
+    out: torch.Tensor | None = None,
+) -> torch.Tensor:
+    """Z-score each row over its last dim: ``(d - mean) / std`` (population std).
+
+    Used for query rows of distances over all references and for rows of window costs
+    over all reference starts.
 
     Args:
-        dist: (..., Q, R) costs.
+        dist: (..., R) costs, e.g. (..., Q, R) distances or (M, K, P) window costs.
         eps: floor on the standard deviation (constant rows).
+        ignore_inf: leave infinite entries out of the statistics (n is then the number
+            of finite entries of the row); they stay infinite. Without it every entry
+            must be finite.
+        statistics: how mean and std are computed. The two agree up to rounding; each
+            caller keeps its own so that its results stay the same to the last bit.
+            ``"sums"``: plain sums in two passes, ``mean = sum(d) / n`` then
+            ``std = |d - mean|_2 / sqrt(n)`` (faster than Welford on the CPU; used for
+            window costs). ``"torch"``: :func:`torch.std_mean` (Welford; used for the
+            distances of ``SequenceMatcher(zscore_rows=True)``); not with ``ignore_inf``.
+        out: destination with the shape and dtype of ``dist``; ``dist`` itself
+            normalises in place. None allocates the result.
 
     Returns:
-        (..., Q, R) normalised costs (lower is better, zero mean per row).
+        (..., R) normalised costs, lower is better, zero mean per row (``out`` when given).
     """
-    if dist.ndim < 2:
-        raise ValueError(f"dist must be (..., Q, R), got {tuple(dist.shape)}")
-    std, mean = torch.std_mean(dist, dim=-1, keepdim=True, correction=0)
-    return (dist - mean) / std.clamp_min(eps)
+    if not isinstance(dist, torch.Tensor) or dist.ndim < 1 or not dist.is_floating_point():
+        got = f"{dist.dtype} {tuple(dist.shape)}" if isinstance(dist, torch.Tensor) else type(dist)
+        raise ValueError(f"dist must be a (..., R) float tensor, got {got}")
+    if statistics not in ("sums", "torch"):
+        raise ValueError(f"statistics must be 'sums' or 'torch', got {statistics!r}")
+    if statistics == "torch":
+        if ignore_inf:
+            raise ValueError('ignore_inf=True needs statistics="sums"')
+        std, mean = torch.std_mean(dist, dim=-1, keepdim=True, correction=0)  # [..., 1]
+        x = dist - mean if out is None else torch.sub(dist, mean, out=out)
+        return x.div_(std.clamp_min(eps))
+    finite = torch.isfinite(dist) if ignore_inf else None
+    if finite is None:
+        n = dist.shape[-1]
+        total = dist.sum(-1, keepdim=True)  # [..., 1]
+    else:
+        n = finite.sum(-1, keepdim=True).clamp_min(1).to(dist.dtype)  # [..., 1] finite entries
+        total = torch.where(finite, dist, 0.0).sum(-1, keepdim=True)
+    mean = total / n
+    x = dist - mean if out is None else torch.sub(dist, mean, out=out)
+    centred = x if finite is None else torch.where(finite, x, 0.0)
+    std = torch.linalg.vector_norm(centred, dim=-1, keepdim=True) / n**0.5
+    return x.div_(std.clamp_min(eps))
 
 
-def local_contrast(dist: torch.Tensor, window: int, eps: float = 1e-8) -> torch.Tensor:
-    """SeqSLAM local contrast enhancement along the reference axis.
+def sliding_zscore(dist: torch.Tensor, window: int, eps: float = 1e-8) -> torch.Tensor:
+    """Z-score each entry against a sliding window of references (population std).
 
-    Each entry is z-scored against the ``window`` references centred on it (same
-    query row): ``(d[q, r] - mean) / std`` over ``r - window//2 .. r + window//2``
-    (truncated at the ends).
+    Each entry is z-scored against the references centred on it (same query row):
+    ``(d[q, r] - mean) / std`` over ``r - window//2 .. r + window//2`` (truncated at
+    the ends), with the population std (divided by the window's count) floored at
+    ``eps``, computed in the dtype of ``dist`` from windowed means of d and d^2.
+
+    The window is the one of OpenSeqSLAM's local contrast enhancement
+    (:func:`mspr_torch.baselines.seqslam.enhance_contrast`), but that function uses
+    the sample std (count - 1), sets entries of constant windows to 0, shifts the
+    whole matrix so that its minimum is 0 and sums in float64; the results differ.
 
     Args:
         dist: (..., Q, R) costs.

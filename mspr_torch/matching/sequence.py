@@ -42,8 +42,12 @@ def _check_dist(dist: torch.Tensor, length: int) -> None:
         )
 
 
-def _acc_dtype(dtype: torch.dtype) -> torch.dtype:
-    # Half precision cannot hold long sums; accumulate in float32 and cast back.
+def accumulation_dtype(dtype: torch.dtype) -> torch.dtype:
+    """Dtype in which sums of ``dtype`` distances are accumulated.
+
+    Half precision (float16, bfloat16) cannot hold long sums: it is accumulated in
+    float32 and the caller casts back; every other dtype is accumulated as it is.
+    """
     return torch.float32 if dtype in (torch.float16, torch.bfloat16) else dtype
 
 
@@ -119,7 +123,7 @@ def sequence_cost(
     *lead, q, r = dist.shape
     if length == 1:
         return dist.clone()
-    acc = _acc_dtype(dist.dtype)
+    acc = accumulation_dtype(dist.dtype)
     x = dist.reshape(-1, q, r)  # [..., Q, R] -> [N, Q, R]
     n_batch = x.shape[0]
     q_out, r_out = q - length + 1, r - length + 1
@@ -185,7 +189,7 @@ def sequence_cost_speeds(
     if not speeds or any(v <= 0 for v in speeds):
         raise ValueError(f"speeds must be a non-empty list of positive slopes, got {speeds}")
     *lead, q, r = dist.shape
-    acc = _acc_dtype(dist.dtype)
+    acc = accumulation_dtype(dist.dtype)
     x = dist.reshape(-1, q, r)  # [..., Q, R] -> [N, Q, R]
     n_batch = x.shape[0]
     q_out = q - length + 1

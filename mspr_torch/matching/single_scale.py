@@ -29,6 +29,7 @@ starts lie in the k groups with the lowest minima).
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -39,14 +40,14 @@ from mspr_torch.match import Match
 from mspr_torch.matching.distances import (
     augment_query,
     augment_ref,
-    local_contrast,
     pairwise_sq_dist,
+    sliding_zscore,
     sq_dist_from_augmented,
     zscore_rows,
 )
 from mspr_torch.matching.sequence import (
     DEFAULT_CHUNK_ROWS,
-    _acc_dtype,
+    accumulation_dtype,
     block_rows,
     sequence_cost_speeds,
     window_sums_,
@@ -191,14 +192,6 @@ def served_frames(
     return owner
 
 
-def _zscore_rows_(x: torch.Tensor, eps: float = 1e-8) -> torch.Tensor:
-    """Z-score over the last dim in place (finite entries): sums, not Welford (faster on CPU)."""
-    n = x.shape[-1]
-    x.sub_(x.sum(-1, keepdim=True) / n)
-    std = torch.linalg.vector_norm(x, dim=-1, keepdim=True) / n**0.5
-    return x.div_(std.clamp_min(eps))
-
-
 def _best_over_heads(seq: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """(M, k, P) costs -> best over heads (k, P) and the first head reaching it (k, P) long."""
     cost = seq[0].clone()
@@ -243,16 +236,6 @@ def _smallest_starts(
     return vals, start, head
 
 
-def _zscore_finite(x: torch.Tensor, eps: float = 1e-8) -> torch.Tensor:
-    """Z-score over the last dim, ignoring +inf entries (which stay +inf)."""
-    fin = torch.isfinite(x)
-    cnt = fin.sum(-1, keepdim=True).clamp_min(1)
-    xz = torch.where(fin, x, torch.zeros_like(x))
-    mean = xz.sum(-1, keepdim=True) / cnt
-    var = (torch.where(fin, x - mean, torch.zeros_like(x)) ** 2).sum(-1, keepdim=True) / cnt
-    return (x - mean) / var.sqrt().clamp_min(eps)
-
-
 class SequenceMatcher(nn.Module):
     """Sequence matching at one scale (Algorithm 1): best reference start per query window.
 
@@ -261,7 +244,8 @@ class SequenceMatcher(nn.Module):
         anchor: "end" (window ends at the current frame) or "center".
         zscore_rows: z-score each query frame's distances over all references before
             summing (normalises appearance change between traverses).
-        local_contrast_window: SeqSLAM local contrast window in reference frames, or None.
+        local_contrast_window: window in reference frames of the local contrast
+            (:func:`~mspr_torch.matching.distances.sliding_zscore`), or None.
         speeds: slopes v of the matched lines (reference frames per query frame), e.g.
             [0.8, 0.9, 1.0, 1.1, 1.25]; None = equal speed (v = 1 only).
         chunk_rows: query rows per chunk (memory bound: a chunk holds two work buffers of
@@ -307,6 +291,14 @@ class SequenceMatcher(nn.Module):
         self.chunk_rows = int(chunk_rows)
         self.top_k = int(top_k)
 
+    def equal_speed(self) -> SequenceMatcher:
+        """This matcher without speed search (every other setting kept), for multi-scale use."""
+        if self.speeds is None:
+            return self
+        clone = copy.copy(self)  # a shallow copy keeps every setting, present and future
+        clone.speeds = None
+        return clone
+
     # ------------------------------------------------------------------ engine
     def window_starts(self, size: int, n_query: int, device: torch.device | None = None) -> torch.Tensor:
         """(K,) long start frames of the query windows of ``size`` frames."""
@@ -317,9 +309,9 @@ class SequenceMatcher(nn.Module):
         """(M, n, R) normalised squared distances of the selected query frames to all references."""
         dist = pairwise_sq_dist(scale.query[:, rows], scale.ref)
         if self.local_contrast_window is not None:
-            dist = local_contrast(dist, self.local_contrast_window)
+            dist = sliding_zscore(dist, self.local_contrast_window)
         if self.zscore_rows:
-            dist = zscore_rows(dist)
+            dist = zscore_rows(dist, statistics="torch")
         return dist
 
     def _plain_distances(self) -> bool:
@@ -348,7 +340,7 @@ class SequenceMatcher(nn.Module):
         size, n_r = scale.size, scale.n_ref
         have = n_out + size - 1  # query rows the windows cover
         n = block_rows(n_out, size)
-        acc = _acc_dtype(scale.query.dtype)
+        acc = accumulation_dtype(scale.query.dtype)
         buf, work = ws.get(scale.n_heads, n, width, acc, scale.query.device)
         u = buf[:, :, :n_r]  # [M, n, R], row stride = width
         if ref_aug is not None:
@@ -362,7 +354,7 @@ class SequenceMatcher(nn.Module):
     def _ref_aug(self, scale: ScaleEmbeddings) -> torch.Tensor | None:
         if not self._plain_distances():
             return None
-        return augment_ref(scale.ref.to(_acc_dtype(scale.ref.dtype)))  # [M, R, E+2]
+        return augment_ref(scale.ref.to(accumulation_dtype(scale.ref.dtype)))  # [M, R, E+2]
 
     def window_costs(
         self, scale: ScaleEmbeddings, starts: torch.Tensor, *, normalise_windows: bool = False
@@ -394,8 +386,8 @@ class SequenceMatcher(nn.Module):
             del dist
             if not every:
                 seq = seq[:, rows]  # [M*V, k, P]
-            if normalise_windows:
-                seq = _zscore_finite(seq)
+            if normalise_windows:  # lines that leave the reference are +inf
+                seq = zscore_rows(seq, ignore_inf=True, out=seq)
             cost, choice = _best_over_heads(seq)
             return cost, choice
         # Windows of a chunk span (k - 1) stride + S <= k S rows (stride <= S), so
@@ -406,7 +398,7 @@ class SequenceMatcher(nn.Module):
         if not every:
             seq = seq[:, rows]  # [M, k, P]
         if normalise_windows:
-            seq = _zscore_rows_(seq)
+            seq = zscore_rows(seq, out=seq)
         cost, choice = _best_over_heads(seq)
         return cost.to(scale.query.dtype), choice
 

@@ -1,7 +1,9 @@
-"""Training of the metric heads: the LightningModule and the pipeline stage."""
+"""Training of the metric heads: the recipe, the LightningModule and the pipeline stage."""
 
 from mspr_torch.training.datamodule import AnchorDataModule
 from mspr_torch.training.module import HeadTrainer, knn_accuracy, split_reference
+from mspr_torch.training.refresh import RefreshSchedule
+from mspr_torch.training.settings import HeadTraining
 from mspr_torch.training.train import (
     HeadCheckpoint,
     load_head_bank,
@@ -13,6 +15,8 @@ __all__ = [
     "AnchorDataModule",
     "HeadCheckpoint",
     "HeadTrainer",
+    "HeadTraining",
+    "RefreshSchedule",
     "knn_accuracy",
     "load_head_bank",
     "load_head_checkpoint",

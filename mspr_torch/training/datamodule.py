@@ -2,7 +2,7 @@
 
 Training batches are (A,) index tensors into the training frames: each step
 evaluates the LMNN terms of A anchors against all training frames (or their
-impostor candidates, see :mod:`mspr_torch.heads.lmnn`), so an epoch makes several
+impostor candidates, see :mod:`mspr_torch.heads.neighbours`), so an epoch makes several
 optimizer steps. Validation has one dummy batch: the module evaluates
 all held-out frames at once.
 """

@@ -17,28 +17,31 @@ the current metric belong to the same place field, averaged over heads
 
 Impostor candidates: with ``loss.max_candidates`` set, the impostors of every
 (head, training frame) are searched densely on the current metric at the start
-and every ``loss.refresh_every`` epochs (:meth:`LMNNLoss.find_candidates`), and
-steps evaluate hinges only on them (see :mod:`mspr_torch.heads.lmnn`). Each search
-logs ``train/candidates`` (K), ``train/impostors_missed`` (active hinge terms the
-new set lacks, 0 unless the cap was hit) and ``train/impostors_missed_previous``
-(terms the set used until then lacked), as fractions of the active terms. With
-``loss.refresh_tolerance`` set, the interval adapts: it doubles (up to
-``loss.max_refresh_every``) after a search whose replaced set missed at most that
-fraction, and halves otherwise (``train/refresh_every``). The metric of the latest
-search and the interval are checkpointed, so a resumed run rebuilds the same set.
+and then as the :class:`~mspr_torch.training.refresh.RefreshSchedule` says
+(:meth:`LMNNLoss.find_candidates`), and steps evaluate hinges only on them (see
+:mod:`mspr_torch.heads.neighbours`). Each search logs ``train/candidates`` (K),
+``train/impostors_missed`` (active hinge terms the new set lacks, 0 unless the cap
+was hit), ``train/impostors_missed_previous`` (terms the set used until then
+lacked), as fractions of the active terms, and ``train/refresh_every`` (the
+interval until the next search). The metric of the latest search and the interval
+are checkpointed, so a resumed run rebuilds the same set.
 """
 
 from __future__ import annotations
 
 import logging
-from typing import Any, Callable, Iterable, Sequence
+from dataclasses import asdict
+from typing import Any, Sequence
 
 import lightning as L
 import torch
 
 from mspr_torch.heads.bank import HeadBank
-from mspr_torch.heads.lmnn import ImpostorCandidates, LMNNLoss, select_target_neighbours
+from mspr_torch.heads.lmnn import LMNNLoss
+from mspr_torch.heads.neighbours import ImpostorCandidates, select_target_neighbours
 from mspr_torch.scales import Tiling
+from mspr_torch.training.refresh import RefreshSchedule
+from mspr_torch.training.settings import DEFAULT_OPTIMIZER, OptimizerFactory
 
 log = logging.getLogger(__name__)
 
@@ -121,11 +124,11 @@ class HeadTrainer(L.LightningModule):
 
     Args:
         bank: the heads (one per tiling, same keys and order as ``tilings``).
-        loss: the loss object (e.g. :class:`LMNNLoss`).
+        loss: the loss (objective and impostor search).
         features: (R, P) reference features.
         tilings: the H tilings, whose (R,) labels define the place fields.
-        optimizer: ``params -> Optimizer`` (a ``_partial_`` from config); None: Adam(lr).
-        lr: learning rate of the default optimizer.
+        refresh: when impostor candidates are searched again (with ``loss.max_candidates`` set).
+        optimizer: ``params -> Optimizer`` (a ``_partial_`` from config); Adam(lr=1e-2) by default.
         val_every: held-out split, see :func:`split_reference`.
         val_knn_k: k of the validation k-NN accuracy.
         extra_state: free dict saved with every checkpoint (the pipeline puts its PCA state here).
@@ -139,8 +142,8 @@ class HeadTrainer(L.LightningModule):
         features: torch.Tensor,
         tilings: Sequence[Tiling],
         *,
-        optimizer: Callable[[Iterable[torch.nn.Parameter]], torch.optim.Optimizer] | None = None,
-        lr: float = 1e-2,
+        refresh: RefreshSchedule | None = None,
+        optimizer: OptimizerFactory = DEFAULT_OPTIMIZER,
         val_every: int = 5,
         val_knn_k: int = 1,
         extra_state: dict[str, Any] | None = None,
@@ -148,7 +151,7 @@ class HeadTrainer(L.LightningModule):
     ) -> None:
         super().__init__()
         self.save_hyperparameters(
-            ignore=["bank", "loss", "features", "tilings", "optimizer", "extra_state"]
+            ignore=["bank", "loss", "features", "tilings", "refresh", "optimizer", "extra_state"]
         )
         if features.ndim != 2 or features.shape[1] != bank.in_dim:
             raise ValueError(
@@ -163,6 +166,7 @@ class HeadTrainer(L.LightningModule):
                 raise ValueError(f"tiling {t.key} has {tuple(t.labels.shape)} labels, expected ({r},)")
         self.bank = bank
         self.loss = loss
+        self.refresh = RefreshSchedule() if refresh is None else refresh
         self.tilings = list(tilings)
         self.optimizer_factory = optimizer
         self.extra_state: dict[str, Any] = dict(extra_state or {})
@@ -178,7 +182,7 @@ class HeadTrainer(L.LightningModule):
         self.register_buffer("candidates", torch.empty(0, dtype=torch.long), persistent=False)
         self._candidate_epoch = -1  # epoch of the latest candidate search
         self._candidate_L: torch.Tensor | None = None  # (H, E, P) metric of that search
-        self._refresh_interval: int | None = None  # adapted interval (loss.refresh_tolerance set)
+        self._refresh_interval = self.refresh.every  # epochs from the latest search to the next
         self._train_emb_cache: tuple[int, torch.Tensor] | None = None  # (global_step, (H, N, E))
 
     @property
@@ -188,8 +192,7 @@ class HeadTrainer(L.LightningModule):
 
     def on_fit_start(self) -> None:
         # Target neighbours are fixed once, in the input space (Euclidean on features).
-        k = getattr(self.loss, "k_targets", 3)
-        self.targets = select_target_neighbours(self.train_x, self.train_labels, k)
+        self.targets = select_target_neighbours(self.train_x, self.train_labels, self.loss.k_targets)
         if self._candidate_L is not None:  # resumed: the set in use when the checkpoint was written
             with torch.no_grad():
                 emb = torch.einsum("np,hep->hne", self.train_x, self._candidate_L.to(self.train_x))
@@ -203,25 +206,15 @@ class HeadTrainer(L.LightningModule):
     @property
     def uses_candidates(self) -> bool:
         """Whether steps evaluate hinges on impostor candidates (``loss.max_candidates`` set)."""
-        return getattr(self.loss, "max_candidates", None) is not None
+        return self.loss.max_candidates is not None
 
     @property
     def refresh_interval(self) -> int:
-        """Epochs between candidate searches now (``loss.refresh_every`` unless adapted)."""
-        return self._refresh_interval or getattr(self.loss, "refresh_every", 1)
+        """Epochs between candidate searches now (``refresh.every`` unless adapted)."""
+        return self._refresh_interval
 
     def _refresh_due(self, epoch: int) -> bool:
-        return self._candidate_epoch < 0 or epoch - self._candidate_epoch >= self.refresh_interval
-
-    def _adapt_interval(self, found: ImpostorCandidates) -> None:
-        # Staleness of the set just replaced, measured on the metric it was used up to.
-        tol = getattr(self.loss, "refresh_tolerance", None)
-        if tol is None or found.n_missed_previous is None:
-            return
-        stale = found.n_missed_previous / max(1, found.n_active)
-        cur = self.refresh_interval
-        top = max(1, getattr(self.loss, "max_refresh_every", cur))
-        self._refresh_interval = min(top, 2 * cur) if stale <= tol else max(1, cur // 2)
+        return self.refresh.is_due(epoch, self._candidate_epoch, self._refresh_interval)
 
     def _train_embedding(self) -> torch.Tensor:
         """(H, N, E) training-frame embeddings on the current metric, without a graph."""
@@ -236,7 +229,8 @@ class HeadTrainer(L.LightningModule):
         self._candidate_L = self.bank.L.detach().clone()
         if not log_it:
             return
-        self._adapt_interval(found)
+        # staleness of the set just replaced, measured on the metric it was used up to
+        self._refresh_interval = self.refresh.next_interval(self._refresh_interval, found)
         active = max(1, found.n_active)
         stats = {"train/candidates": float(found.index.shape[-1]),
                  "train/impostors_missed": found.n_missed / active,
@@ -275,9 +269,7 @@ class HeadTrainer(L.LightningModule):
         anchors = batch[0] if isinstance(batch, (list, tuple)) else batch  # (A,) training-frame indices
         emb = self.bank.embed(self.train_x)  # (H, N, E)
         candidates = self.candidates if self.uses_candidates else None
-        per_head = self.loss.per_head(emb, self.train_labels, self.targets, anchors=anchors,
-                                      candidates=candidates)
-        loss = per_head.mean()
+        loss = self.loss(emb, self.train_labels, self.targets, anchors=anchors, candidates=candidates)
         self.log("train/loss", loss, prog_bar=True, on_step=False, on_epoch=True,
                  batch_size=anchors.numel())
         return loss
@@ -289,8 +281,6 @@ class HeadTrainer(L.LightningModule):
             self.log(f"val/knn_acc/{key}", a, batch_size=1)
 
     def configure_optimizers(self) -> torch.optim.Optimizer:
-        if self.optimizer_factory is None:
-            return torch.optim.Adam(self.bank.parameters(), lr=self.hparams.lr)
         return self.optimizer_factory(self.bank.parameters())
 
     def checkpoint_meta(self) -> dict[str, Any]:
@@ -308,6 +298,7 @@ class HeadTrainer(L.LightningModule):
             ],
             "labels": torch.stack([t.labels for t in self.tilings]).cpu(),  # (H, R)
             "loss": {"class": type(self.loss).__name__, **_loss_hparams(self.loss)},
+            "refresh": asdict(self.refresh),
             "fingerprint": self.fingerprint,
             "extra_state": self.extra_state,
         }
@@ -340,7 +331,7 @@ class HeadTrainer(L.LightningModule):
         if cand is not None:
             self._candidate_epoch = int(cand["epoch"])
             self._candidate_L = cand["L"]
-            self._refresh_interval = cand.get("interval")
+            self._refresh_interval = cand.get("interval") or self.refresh.every
 
 
 def _loss_hparams(loss: torch.nn.Module) -> dict[str, Any]:

@@ -13,47 +13,42 @@ Layout of ``output_dir``::
     checkpoints/last.ckpt             end of the latest epoch (resume point)
     logs/version_*/metrics.csv        CSV logger (and TensorBoard events when installed)
     heads_done.json                   written when training finished
+
+Lightning ``Trainer`` settings: the pipeline passes ``conf/trainer/default.yaml``.
+Called without them (e.g. from a notebook), the Trainer runs with Lightning's own
+defaults plus :data:`TRAINER_BASE`, the settings this training relies on.
 """
 
 from __future__ import annotations
 
-import functools
 import hashlib
 import json
 import logging
-import os
-import tempfile
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Iterable, Mapping, Sequence
+from typing import Any, Mapping, Sequence
 
 import lightning as L
 import torch
 from lightning.pytorch.callbacks import EarlyStopping, ModelCheckpoint
 from lightning.pytorch.loggers import CSVLogger
 
+from mspr_torch.files import atomic_write_json
 from mspr_torch.heads.bank import HeadBank
-from mspr_torch.heads.lmnn import LMNNLoss
 from mspr_torch.scales import Scale, Tiling
 from mspr_torch.training.datamodule import AnchorDataModule
 from mspr_torch.training.module import CHECKPOINT_FORMAT, HeadTrainer
+from mspr_torch.training.settings import HeadTraining
 
 log = logging.getLogger(__name__)
 
 MONITOR = "val/knn_acc"
 
-#: Trainer defaults; ``trainer=`` (e.g. conf/trainer/default.yaml) overrides them.
-TRAINER_DEFAULTS: dict[str, Any] = {
-    "accelerator": "auto",
-    "devices": 1,
-    "max_epochs": 100,
-    "precision": "32-true",
-    "deterministic": True,
-    "enable_progress_bar": True,
-    "log_every_n_steps": 1,
-    "num_sanity_val_steps": 0,
-}
+#: Trainer settings the head training relies on, under any ``trainer=`` given: one
+#: device (every step embeds all training frames in one process) and deterministic
+#: kernels (a resumed run equals an uninterrupted one). ``trainer=`` may override them.
+TRAINER_BASE: Mapping[str, Any] = {"devices": 1, "deterministic": True}
 
 
 @dataclass(frozen=True, eq=False)
@@ -66,7 +61,8 @@ class HeadCheckpoint:
         extra_state: the free dict saved with the heads (e.g. the pipeline's PCA state).
         epoch: epoch at which the checkpoint was written.
         global_step: optimizer steps done.
-        hparams: the trainer's hyperparameters and the loss settings.
+        hparams: the trainer's hyperparameters, the loss settings (``"loss"``) and the
+            refresh schedule (``"refresh"``, empty for checkpoints written before it was stored).
     """
 
     bank: HeadBank
@@ -120,7 +116,8 @@ def load_head_checkpoint(
         extra_state=dict(meta.get("extra_state") or {}),
         epoch=int(ckpt.get("epoch", -1)),
         global_step=int(ckpt.get("global_step", -1)),
-        hparams={**dict(ckpt.get("hyper_parameters", {})), "loss": meta.get("loss", {})},
+        hparams={**dict(ckpt.get("hyper_parameters", {})), "loss": meta.get("loss", {}),
+                 "refresh": meta.get("refresh", {})},
     )
 
 
@@ -151,58 +148,36 @@ def _fingerprint(features: torch.Tensor, tilings: Sequence[Tiling], settings: di
     return h.hexdigest()
 
 
-def _write_json(path: Path, obj: dict) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-    with os.fdopen(fd, "w") as f:
-        json.dump(obj, f, indent=2)
-    os.replace(tmp, path)
-
-
 def train_heads(
     ref_features: torch.Tensor,
     tilings: Sequence[Tiling],
+    settings: HeadTraining | None = None,
     *,
     output_dir: str | Path,
-    out_dim: int | None = None,
-    loss: LMNNLoss | None = None,
-    optimizer: Callable[[Iterable[torch.nn.Parameter]], torch.optim.Optimizer] | None = None,
-    lr: float = 1e-2,
     trainer: Mapping[str, Any] | None = None,
-    batch_size: int | None = 256,
-    val_every: int = 5,
-    val_knn_k: int = 1,
-    patience: int = 5,
-    min_delta: float = 0.0,
     seed: int = 0,
     init_state: HeadBank | Mapping[str, torch.Tensor] | None = None,
-    resume: bool = True,
     extra_state: dict[str, Any] | None = None,
+    resume: bool = True,
 ) -> HeadBank:
     """Train one LMNN Mahalanobis head per tiling, all together, and return the best.
 
     Args:
         ref_features: (R, P) reference features (after PCA).
         tilings: the H tilings from :func:`mspr_torch.scales.build_tilings` (labels (R,)).
+        settings: head size, loss, refresh schedule, optimizer, batch size, held-out
+            split and early stopping; None for ``HeadTraining()`` (its defaults).
         output_dir: folder for checkpoints, logs and the completion marker.
-        out_dim: E of every head; None for square heads (E = P).
-        loss: the loss object; None for ``LMNNLoss()`` (k=3, margin 1, mu 0.5).
-        optimizer: ``params -> Optimizer`` (a Hydra ``_partial_``); None for Adam(lr).
-        lr: learning rate of the default Adam.
-        trainer: Lightning ``Trainer`` keyword arguments overriding :data:`TRAINER_DEFAULTS`
-            (accelerator, devices, max_epochs, precision, ...).
-        batch_size: anchor frames per step (each against all training frames, or their
-            impostor candidates); None for full batch.
-        val_every: every ``val_every``-th frame is held out (5 -> 20 %).
-        val_knn_k: k of the validation k-NN accuracy.
-        patience: epochs without improvement of ``val/knn_acc`` before stopping.
-        min_delta: smallest accuracy gain counted as an improvement.
+        trainer: Lightning ``Trainer`` keyword arguments (accelerator, max_epochs,
+            precision, ...) on top of :data:`TRAINER_BASE`; anything not given is
+            Lightning's default. Callbacks, loggers and ``default_root_dir`` are added here.
         seed: seeds everything (``seed_everything``) and the anchor shuffling.
         init_state: heads to start from (fine-tuning), a HeadBank or its state dict with
             the same keys and shapes; None for the Euclidean start.
-        resume: reuse ``output_dir``: return a finished run with the same inputs, or
-            continue a killed one from ``checkpoints/last.ckpt``. False trains afresh.
         extra_state: dict stored in every checkpoint (e.g. PCA state); see
             :func:`load_head_checkpoint`.
+        resume: reuse ``output_dir``: return a finished run with the same inputs, or
+            continue a killed one from ``checkpoints/last.ckpt``. False trains afresh.
 
     Returns:
         The bank of the best checkpoint (highest held-out accuracy), in eval mode, on
@@ -213,21 +188,18 @@ def train_heads(
         raise ValueError(f"ref_features must be (R, P), got {tuple(ref_features.shape)}")
     if not tilings:
         raise ValueError("tilings must not be empty")
-    loss = LMNNLoss() if loss is None else loss
-    trainer_kwargs = {**TRAINER_DEFAULTS, **dict(trainer or {})}
+    settings = HeadTraining() if settings is None else settings
+    trainer_kwargs = {**TRAINER_BASE, **dict(trainer or {})}
     output_dir = Path(output_dir)
     ckpt_dir = output_dir / "checkpoints"
     ckpt_dir.mkdir(parents=True, exist_ok=True)
     done_path = output_dir / "heads_done.json"
     in_dim = ref_features.shape[1]
 
-    settings = {
-        "out_dim": out_dim, "loss": repr(loss), "optimizer": _callable_repr(optimizer), "lr": lr,
-        "batch_size": batch_size, "val_every": val_every, "val_knn_k": val_knn_k,
-        "patience": patience, "min_delta": min_delta, "seed": seed,
+    fingerprint = _fingerprint(ref_features, tilings, {
+        **settings.describe(), "seed": seed,
         "init_state": None if init_state is None else _state_digest(init_state),
-    }
-    fingerprint = _fingerprint(ref_features, tilings, settings)
+    })
 
     if resume and done_path.is_file():
         done = json.loads(done_path.read_text())
@@ -240,14 +212,15 @@ def train_heads(
             return load_head_bank(best, in_dim, map_location=ref_features.device)
 
     L.seed_everything(seed, workers=True, verbose=False)
-    bank = HeadBank(_scales_of(tilings), in_dim=in_dim, out_dim=out_dim)
+    bank = HeadBank(_scales_of(tilings), in_dim=in_dim, out_dim=settings.out_dim)
     if init_state is not None:
         bank.load_heads(init_state)
     module = HeadTrainer(
-        bank, loss, ref_features, tilings, optimizer=optimizer, lr=lr, val_every=val_every,
-        val_knn_k=val_knn_k, extra_state=extra_state, fingerprint=fingerprint,
+        bank, settings.loss, ref_features, tilings, refresh=settings.refresh,
+        optimizer=settings.optimizer, val_every=settings.val_every, val_knn_k=settings.val_knn_k,
+        extra_state=extra_state, fingerprint=fingerprint,
     )
-    data = AnchorDataModule(module.n_train, batch_size=batch_size, seed=seed)
+    data = AnchorDataModule(module.n_train, batch_size=settings.batch_size, seed=seed)
     checkpoint = ModelCheckpoint(
         dirpath=ckpt_dir, filename="best-{epoch:03d}", monitor=MONITOR, mode="max",
         save_top_k=1, auto_insert_metric_name=False,
@@ -258,7 +231,8 @@ def train_heads(
         dirpath=ckpt_dir, filename="last", monitor=None, save_top_k=1, every_n_epochs=1,
         enable_version_counter=False,
     )
-    stopper = EarlyStopping(monitor=MONITOR, mode="max", patience=patience, min_delta=min_delta)
+    stopper = EarlyStopping(monitor=MONITOR, mode="max", patience=settings.patience,
+                            min_delta=settings.min_delta)
     loggers: list = [CSVLogger(output_dir, name="logs")]
     try:
         from lightning.pytorch.loggers import TensorBoardLogger
@@ -283,7 +257,7 @@ def train_heads(
         pl_trainer.fit(module, datamodule=data, ckpt_path=ckpt_path)
 
     best = checkpoint.best_model_path or str(last)
-    _write_json(done_path, {
+    atomic_write_json(done_path, {
         "best": str(Path(best).resolve()),
         "best_score": None if checkpoint.best_model_score is None else float(checkpoint.best_model_score),
         "epochs": pl_trainer.current_epoch,
@@ -293,15 +267,6 @@ def train_heads(
         "fingerprint": fingerprint,
     })
     return load_head_bank(best, in_dim, map_location=ref_features.device)
-
-
-def _callable_repr(fn: Any) -> str:
-    """Stable description of an optimizer factory (no memory addresses)."""
-    if fn is None:
-        return "None"
-    if isinstance(fn, functools.partial):
-        return f"partial({_callable_repr(fn.func)}, {fn.args!r}, {sorted(fn.keywords.items())!r})"
-    return f"{getattr(fn, '__module__', '')}.{getattr(fn, '__qualname__', type(fn).__name__)}"
 
 
 def _state_digest(state: HeadBank | Mapping[str, torch.Tensor]) -> str:

@@ -21,6 +21,7 @@ from mspr_torch.baselines import (
 from mspr_torch.baselines.seqslam import trajectory_offsets
 from mspr_torch.data import Route, frame_tolerance_mask, list_images
 from mspr_torch.match import Match
+from mspr_torch.matching import sliding_zscore
 
 sys.path.insert(0, str(Path(__file__).parent))
 from seqslam_loops import (  # noqa: E402
@@ -78,6 +79,18 @@ def test_enhance_contrast_matches_loop(window):
     out = enhance_contrast(diff, window)
     np.testing.assert_allclose(out.numpy(), enhance_loop(diff.numpy(), window), rtol=0, atol=1e-9)
     assert float(out.min()) == 0.0
+
+
+@pytest.mark.parametrize("window", [10, 5])
+def test_enhance_contrast_vs_matchers_sliding_zscore(window):
+    """Same window as matching's sliding_zscore; sample std instead of population, then shifted."""
+    g = torch.Generator().manual_seed(3)
+    diff = torch.rand(4, 30, generator=g, dtype=torch.float64) * 20 + 1
+    half = window // 2
+    cols = torch.arange(30)
+    count = ((cols + half).clamp(max=29) - (cols - half).clamp(min=0) + 1).double()  # (R,)
+    z = sliding_zscore(diff, window) * torch.sqrt((count - 1) / count)  # population -> sample
+    torch.testing.assert_close(enhance_contrast(diff, window), z - z.min(), rtol=0, atol=1e-9)
 
 
 def test_enhance_contrast_float32_close_to_float64():

@@ -10,7 +10,8 @@ import torch
 
 from mspr_torch.data import list_images, load_image, metre_tolerance_mask
 from mspr_torch.data.geo import read_positions_csv
-from mspr_torch.data.synthetic import load_synthetic, save_as_folders
+from mspr_torch.data.synthetic import load_synthetic
+from mspr_torch.data.writers import save_as_folders
 
 SMALL = dict(n_frames=120, image_size=(48, 64))
 
@@ -128,7 +129,8 @@ def test_aliasing_defeats_single_frames_and_sequences_resolve_it(default_pair):
     single = gt[queries, dist[queries].argmin(axis=1)].mean()
     seq = _sequence_cost(dist, 48, np.linspace(0.7, 1.3, 7))
     sequence = gt[queries, seq[queries].argmin(axis=1)].mean()
-    # Measured R@1 (seed 0): single frame 0.75, 48-frame sequence 0.95 (seed 1: 0.67 -> 0.99).
+    # Measured R@1 (seed 0): single frame 0.75, 48-frame sequence 0.95 (seed 1: 0.67 -> 0.96;
+    # docs/design.md, "The demo route").
     # Single frames fail inside the repeated motifs and across the day/dusk change.
     assert single < 0.82
     assert sequence > 0.9

@@ -17,14 +17,14 @@ from mspr_torch.eval import (
     average_precision,
     correct_matches,
     error_recall,
-    error_recall_curve,
     evaluate_match,
     localisation_error,
     pr_curve,
-    precision_recall_curve,
     recall_at_1,
     recall_at_100p,
     recall_at_k,
+    sweep_error_recall,
+    sweep_precision_recall,
     threshold_at_100p,
 )
 from mspr_torch.match import Match
@@ -268,17 +268,17 @@ def test_auc_matches_numpy_trapezoid() -> None:
 
 def test_curve_functions_check_their_inputs() -> None:
     cost, correct = torch.tensor([0.1, 0.2]), torch.tensor([True, True])
-    assert precision_recall_curve(cost, correct, 4).recall.tolist() == [0.0, 0.25, 0.5]
+    assert sweep_precision_recall(cost, correct, 4).recall.tolist() == [0.0, 0.25, 0.5]
     with pytest.raises(ValueError, match="finite"):
-        precision_recall_curve(torch.tensor([0.1, INF]), correct, 4)
+        sweep_precision_recall(torch.tensor([0.1, INF]), correct, 4)
     with pytest.raises(ValueError, match="n_with_ground_truth"):
-        precision_recall_curve(cost, correct, 1)
+        sweep_precision_recall(cost, correct, 1)
     with pytest.raises(ValueError, match="bool"):
-        precision_recall_curve(cost, torch.tensor([1, 0]), 4)
+        sweep_precision_recall(cost, torch.tensor([1, 0]), 4)
     with pytest.raises(ValueError, match="unit"):
-        error_recall_curve(cost, correct, torch.zeros(2), 4, "km")
+        sweep_error_recall(cost, correct, torch.zeros(2), 4, "km")
     with pytest.raises(ValueError, match="shape"):
-        error_recall_curve(cost, correct, torch.zeros(3), 4, "m")
+        sweep_error_recall(cost, correct, torch.zeros(3), 4, "m")
 
 
 def test_recall_at_1_counts_only_frames_with_ground_truth() -> None:

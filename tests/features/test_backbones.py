@@ -159,6 +159,31 @@ def test_pixels_matches_plain_loop():
     torch.testing.assert_close(raw, gray.flatten(1))
 
 
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_patch_normalise_statistics(dtype):
+    """"torch" (SeqSLAM's) == per-patch Tensor.mean/std bit for bit; == "sums" up to rounding."""
+    from mspr_torch.features.pixels import patch_normalise
+
+    g = torch.Generator().manual_seed(3)
+    x = torch.randint(0, 256, (3, 2, 12, 16), generator=g).to(dtype)
+    x[0, 1, :4, 4:8] = 17.0  # a constant patch -> 0
+    z = patch_normalise(x, 4, statistics="torch")
+    ref = torch.empty_like(x)
+    for i in range(0, 12, 4):
+        for j in range(0, 16, 4):
+            p = x[:, :, i : i + 4, j : j + 4].reshape(3, 2, 16)
+            mean, std = p.mean(-1, keepdim=True), p.std(-1, keepdim=True)
+            zp = torch.where(std > 0, (p - mean) / std.clamp_min(1e-6), 0.0)
+            ref[:, :, i : i + 4, j : j + 4] = zp.view(3, 2, 4, 4)
+    assert torch.equal(z, ref)
+    assert (z[0, 1, :4, 4:8] == 0).all()
+    torch.testing.assert_close(patch_normalise(x, 4), z)
+    with pytest.raises(ValueError, match="divide"):
+        patch_normalise(x[..., :14], 4, statistics="torch")  # partial border patches
+    with pytest.raises(ValueError, match="statistics"):
+        patch_normalise(x, 4, statistics="welford")
+
+
 def test_pixels_seqslam_signature():
     from mspr_torch.features.pixels import PixelsBackbone
 

@@ -2,16 +2,25 @@
 
 from __future__ import annotations
 
+import functools
 from pathlib import Path
 
 import pytest
+import torch
 from hydra import compose, initialize_config_dir
 from hydra.utils import instantiate
+from omegaconf import OmegaConf
 
 from mspr_torch.heads import LMNNLoss
 from mspr_torch.scales import Scale
+from mspr_torch.training import HeadTraining, RefreshSchedule
 
 CONF = str(Path(__file__).resolve().parents[2] / "conf")
+
+
+def _heads_config():
+    with initialize_config_dir(config_dir=CONF, version_base="1.3"):
+        return compose(config_name="heads/lmnn").heads
 
 
 @pytest.mark.parametrize("name,sizes", [("default", [6, 12, 24, 48, 96]),
@@ -25,10 +34,41 @@ def test_scales_configs(name, sizes):
 
 
 def test_heads_and_trainer_configs():
+    heads = _heads_config()
     with initialize_config_dir(config_dir=CONF, version_base="1.3"):
-        heads = compose(config_name="heads/lmnn").heads
         trainer = compose(config_name="trainer/default").trainer
     loss = instantiate(heads.loss)
     assert isinstance(loss, LMNNLoss) and loss.k_targets == 3 and loss.push_weight == 0.5
     assert callable(instantiate(heads.optimizer))
     assert {"accelerator", "devices", "max_epochs", "precision"} <= set(trainer)
+
+
+def test_heads_config_builds_the_training_settings():
+    settings = instantiate(_heads_config())
+    assert isinstance(settings, HeadTraining)
+    assert settings.out_dim is None and settings.batch_size == 256
+    assert (settings.val_every, settings.val_knn_k, settings.patience, settings.min_delta) == (5, 1, 5, 0.0)
+    loss = settings.loss
+    assert isinstance(loss, LMNNLoss)
+    assert (loss.k_targets, loss.margin, loss.push_weight) == (3, 1.0, 0.5)
+    assert (loss.max_chunk_elements, loss.max_candidates, loss.candidate_slack) == (2**24, 64, 0.5)
+    assert settings.refresh == RefreshSchedule(every=1, tolerance=0.001, max_every=8)
+    assert isinstance(settings.optimizer, functools.partial)
+    opt = settings.optimizer([torch.nn.Parameter(torch.zeros(2))])
+    assert isinstance(opt, torch.optim.Adam) and opt.defaults["lr"] == 0.01
+
+
+@pytest.mark.parametrize("node,key", [(None, "patiense"), ("loss", "margn"), ("refresh", "evrey")])
+def test_heads_config_with_a_typo_fails(node, key):
+    cfg = _heads_config()
+    OmegaConf.set_struct(cfg, False)  # as if the typo were in the file
+    (cfg if node is None else cfg[node])[key] = 2
+    with pytest.raises(Exception, match=f"unexpected keyword argument '{key}'"):
+        instantiate(cfg)
+
+
+def test_heads_config_values_are_checked():
+    cfg = _heads_config()
+    cfg.val_every = 1
+    with pytest.raises(Exception, match="val_every must be >= 2"):
+        instantiate(cfg)

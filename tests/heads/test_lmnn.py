@@ -1,4 +1,4 @@
-"""LMNN loss against a plain triple loop; target and impostor-candidate selection; gradients."""
+"""LMNN loss and its gradients against a plain triple loop, dense and on impostor candidates."""
 
 from __future__ import annotations
 
@@ -6,19 +6,15 @@ import pytest
 import torch
 
 from mspr_torch.heads import HeadBank, LMNNLoss, select_impostor_candidates, select_target_neighbours
+from mspr_torch.heads.lmnn_function import LMNNFunction
 from mspr_torch.scales import Scale
 
 
-def loop_targets(x, labels, k):
-    n = x.shape[0]
-    out = torch.full((n, k), -1, dtype=torch.long)
-    for i in range(n):
-        cands = [(float(((x[i] - x[j]) ** 2).sum()), j) for j in range(n)
-                 if j != i and labels[j] == labels[i]]
-        cands.sort()
-        for t, (_, j) in enumerate(cands[:k]):
-            out[i, t] = j
-    return out
+def per_head(loss_fn, emb, labels, targets, anchors=None, candidates=None):
+    """(H,) losses of (H, N, E) embeddings: what LMNNLoss averages over heads."""
+    anchors = torch.arange(emb.shape[1]) if anchors is None else anchors
+    return LMNNFunction.apply(emb, labels, targets, candidates, anchors, loss_fn.objective,
+                              loss_fn.max_chunk_elements)
 
 
 def loop_loss(emb, labels, targets, margin, mu, anchors=None):
@@ -38,20 +34,6 @@ def loop_loss(emb, labels, targets, margin, mu, anchors=None):
                     d_il = ((emb[i] - emb[l]) ** 2).sum()
                     push = push + torch.clamp(margin + d_ij - d_il, min=0)
     return ((1 - mu) * pull + mu * push) / len(anchors)
-
-
-def test_select_targets_matches_loop():
-    g = torch.Generator().manual_seed(0)
-    x = torch.randn(15, 4, generator=g, dtype=torch.float64)
-    labels = torch.tensor([0] * 5 + [1] * 2 + [2] * 1 + [3] * 7)
-    got = select_target_neighbours(x, labels, 3)
-    assert torch.equal(got, loop_targets(x, labels, 3))
-    assert (got[5:7, 1:] == -1).all() and (got[7] == -1).all()  # small fields are padded
-    # (H, N) labels: per head equals the single-head result
-    labels2 = torch.stack([labels, torch.arange(15) // 4])
-    both = select_target_neighbours(x, labels2, 3, max_chunk_elements=7)  # forces chunking
-    assert torch.equal(both[0], got)
-    assert torch.equal(both[1], loop_targets(x, labels2[1], 3))
 
 
 @pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
@@ -119,16 +101,24 @@ def test_batched_over_heads_equals_per_head():
     labels = torch.stack([torch.arange(30) // 4, (torch.arange(30) + 2) // 4, torch.arange(30) // 10])
     targets = select_target_neighbours(x, labels, 3)
     loss_fn = LMNNLoss(3, margin=1.0, max_chunk_elements=50)
-    per_head = loss_fn.per_head(bank.embed(x), labels, targets)
-    assert per_head.shape == (3,)
-    per_head.sum().backward()
+    losses = per_head(loss_fn, bank.embed(x), labels, targets)
+    assert losses.shape == (3,)
+    losses.sum().backward()
+    single_grads = []
     for h, key in enumerate(bank.keys):
         head = bank.head(key)
         single = loss_fn(head(x), labels[h], targets[h])
-        assert single.item() == pytest.approx(per_head[h].item(), rel=1e-10)
+        assert single.item() == pytest.approx(losses[h].item(), rel=1e-10)
         single.backward()
         torch.testing.assert_close(bank.L.grad[h], head.L.grad)
-    assert loss_fn(bank.embed(x), labels, targets).item() == pytest.approx(per_head.mean().item())
+        single_grads.append(head.L.grad)
+    # the loss of H heads is the mean of the per-head losses, and so is its gradient
+    bank.zero_grad()
+    batched = loss_fn(bank.embed(x), labels, targets)
+    assert batched.shape == () and torch.equal(batched, losses.detach().mean())
+    batched.backward()
+    for h, grad in enumerate(single_grads):
+        torch.testing.assert_close(bank.L.grad[h], grad / 3)
 
 
 def test_bad_shapes():
@@ -170,34 +160,6 @@ def test_all_frames_as_candidates_equal_dense_and_loop(dtype):
     assert ref.item() > 0 and grads[1].abs().sum() > 0
 
 
-def test_candidate_search_matches_loop():
-    g = torch.Generator().manual_seed(5)
-    x = torch.randn(20, 3, generator=g, dtype=torch.float64)
-    labels = torch.arange(20) // 4
-    targets = select_target_neighbours(x, labels, 2)
-    margin, slack = 1.0, 0.5
-    found = select_impostor_candidates(x, labels, targets, margin, slack, max_candidates=20,
-                                       max_chunk_elements=30)
-    d = torch.cdist(x, x) ** 2
-    n_active = 0
-    for i in range(20):
-        thr = (max(d[i, j] for j in targets[i].tolist()) + margin) * (1 + slack)
-        want = sorted((d[i, l].item(), l) for l in range(20) if labels[l] != labels[i] and d[i, l] < thr)
-        got = [l for l in found.index[i].tolist() if l >= 0]
-        assert got == [l for _, l in want]  # all impostors in the radius, nearest first
-        n_active += sum(int(d[i, l] < d[i, j] + margin) for j in targets[i].tolist()
-                        for l in range(20) if labels[l] != labels[i])
-    assert found.n_active == n_active > 0 and found.n_missed == 0 and found.n_overflow == 0
-    # a cap of 2 keeps the 2 nearest and counts the active terms it loses
-    capped = select_impostor_candidates(x, labels, targets, margin, slack, max_candidates=2)
-    assert capped.index.shape == (20, 2)
-    assert torch.equal(capped.index, found.index[:, :2])
-    assert capped.n_overflow > 0 and 0 < capped.n_missed < n_active
-    # staleness: the capped set judged as "previous" misses exactly what it misses now
-    again = select_impostor_candidates(x, labels, targets, margin, slack, 20, previous=capped.index)
-    assert again.n_missed_previous == capped.n_missed
-
-
 def test_candidate_loss_equals_dense_at_refresh_on_a_route():
     # A traverse-like problem (random walk + noise, mean adjacent squared step 1, fields of
     # 6 and 12 frames) on a metric moved away from the start, as during training.
@@ -217,12 +179,15 @@ def test_candidate_loss_equals_dense_at_refresh_on_a_route():
     assert (found.index >= 0).sum(-1).double().mean() < n / 4  # far fewer than all frames
     anchors = torch.randperm(n, generator=g)[:100]
     e_dense, e_cand = emb.clone().requires_grad_(True), emb.clone().requires_grad_(True)
-    dense = loss_fn.per_head(e_dense, labels, targets, anchors=anchors)
-    cand = loss_fn.per_head(e_cand, labels, targets, anchors=anchors, candidates=found.index)
+    dense = per_head(loss_fn, e_dense, labels, targets, anchors=anchors)
+    cand = per_head(loss_fn, e_cand, labels, targets, anchors=anchors, candidates=found.index)
     dense.sum().backward()
     cand.sum().backward()
     torch.testing.assert_close(cand, dense, rtol=1e-12, atol=1e-12)
     torch.testing.assert_close(e_cand.grad, e_dense.grad, rtol=1e-10, atol=1e-12)
+    # the module takes the same path: its value is the mean of these
+    assert torch.equal(loss_fn(emb, labels, targets, anchors=anchors, candidates=found.index),
+                       cand.detach().mean())
     # without slack the set still holds every active impostor at the search itself
     tight = select_impostor_candidates(emb, labels, targets, 1.0, 0.0, 64)
     assert tight.n_missed == 0 and tight.index.shape[-1] <= found.index.shape[-1]
@@ -231,55 +196,9 @@ def test_candidate_loss_equals_dense_at_refresh_on_a_route():
 def test_candidate_arguments_are_checked():
     with pytest.raises(ValueError, match="max_candidates"):
         LMNNLoss(max_candidates=0)
-    with pytest.raises(ValueError, match="refresh_every"):
-        LMNNLoss(refresh_every=0)
-    with pytest.raises(ValueError, match="refresh_tolerance"):
-        LMNNLoss(refresh_tolerance=2.0)
-    with pytest.raises(ValueError, match="max_refresh_every"):
-        LMNNLoss(refresh_every=4, refresh_tolerance=1e-3, max_refresh_every=2)
-    assert LMNNLoss(refresh_every=10).refresh_every == 10  # a fixed interval has no upper bound
+    with pytest.raises(ValueError, match="candidate_slack"):
+        LMNNLoss(candidate_slack=-0.1)
+    with pytest.raises(TypeError, match="refresh_every"):  # the trainer's schedule, not the loss's
+        LMNNLoss(refresh_every=1)
     with pytest.raises(ValueError, match="candidates must be"):
         LMNNLoss()(torch.randn(5, 2), torch.zeros(5, dtype=torch.long), candidates=torch.zeros(4, 2, dtype=torch.long))
-
-
-def test_select_targets_within_fields_of_any_layout():
-    # Fields of different sizes, not contiguous in frame order, one frame alone: the
-    # per-field search equals the search over all frames.
-    g = torch.Generator().manual_seed(7)
-    x = torch.randn(40, 5, generator=g, dtype=torch.float64)
-    labels = torch.randint(0, 6, (40,), generator=g)
-    labels[17] = 9  # a field of one frame: no target
-    got = select_target_neighbours(x, labels, 4, max_chunk_elements=50)  # forces field chunks
-    assert torch.equal(got, loop_targets(x, labels, 4))
-    assert (got[17] == -1).all()
-
-
-def test_candidate_search_counts_capped_rows_and_staleness_like_a_loop():
-    g = torch.Generator().manual_seed(8)
-    x = torch.randn(30, 3, generator=g, dtype=torch.float64)
-    labels = torch.stack([torch.arange(30) // 5, (torch.arange(30) + 2) // 5])
-    targets = select_target_neighbours(x, labels, 2)
-    margin, slack, cap = 1.0, 0.3, 3
-    prev = torch.randint(-1, 30, (2, 30, 4), generator=g)
-    found = select_impostor_candidates(x.expand(2, -1, -1), labels, targets, margin, slack, cap, previous=prev,
-                                       max_chunk_elements=100)
-    d = torch.cdist(x, x) ** 2
-    n_active = n_missed = n_prev = n_over = 0
-    for h in range(2):
-        for i in range(30):
-            tj = [j for j in targets[h, i].tolist() if j >= 0]
-            imp = [l for l in range(30) if labels[h, l] != labels[h, i]]
-            radius = (max(d[i, j] for j in tj) + margin) * (1 + slack)
-            inside = sorted((d[i, l].item(), l) for l in imp if d[i, l] < radius)
-            n_over += len(inside) > cap
-            kept = [l for _, l in inside[:cap]]
-            assert [l for l in found.index[h, i].tolist() if l >= 0] == kept
-            for j in tj:
-                for l in imp:
-                    if d[i, l] < d[i, j] + margin:
-                        n_active += 1
-                        n_missed += l not in kept
-                        n_prev += l not in prev[h, i].tolist()
-    assert n_over > 0 and n_missed > 0
-    assert (found.n_active, found.n_missed, found.n_missed_previous, found.n_overflow) == (
-        n_active, n_missed, n_prev, n_over)

@@ -9,10 +9,11 @@ from mspr_torch.matching import (
     ScaleEmbeddings,
     SequenceMatcher,
     center_per_traverse,
-    local_contrast,
     match_to_frames,
     pairwise_sq_dist,
     resample_by_distance,
+    sequence_cost_speeds,
+    sliding_zscore,
     zscore_rows,
 )
 
@@ -32,12 +33,80 @@ def test_normalisations_by_hand():
     d = torch.rand(4, 11, generator=g, dtype=torch.float64)
     z = zscore_rows(d)
     torch.testing.assert_close(z[2], (d[2] - d[2].mean()) / d[2].std(unbiased=False))
-    lc = local_contrast(d, 5)
+    lc = sliding_zscore(d, 5)
     for r in (0, 5, 10):
         win = d[1, max(0, r - 2) : r + 3]
         torch.testing.assert_close(lc[1, r], (d[1, r] - win.mean()) / win.std(unbiased=False))
     c = center_per_traverse(d[:, :3], d[:, 3:6])
     torch.testing.assert_close(c.query.mean(0), torch.zeros(3, dtype=torch.float64))
+
+
+def _zscore_reference(row: torch.Tensor) -> torch.Tensor:
+    """Plain z-score of one row over its finite entries, in float64 (infinite entries stay)."""
+    fin = [float(v) for v in row.tolist() if np.isfinite(v)]
+    mean = sum(fin) / len(fin)
+    std = (sum((v - mean) ** 2 for v in fin) / len(fin)) ** 0.5
+    return torch.tensor([(float(v) - mean) / std for v in row.tolist()], dtype=torch.float64)
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+@pytest.mark.parametrize("statistics", ["sums", "torch"])
+def test_zscore_rows_equals_plain_reference(dtype, statistics):
+    g = torch.Generator().manual_seed(2)
+    d = (torch.rand(3, 5, 17, generator=g, dtype=torch.float64) * 40 + 3).to(dtype)
+    z = zscore_rows(d, statistics=statistics)
+    want = torch.stack([_zscore_reference(row) for row in d.reshape(-1, 17)]).reshape(3, 5, 17)
+    tol = {"rtol": 1e-5, "atol": 1e-5} if dtype == torch.float32 else {"rtol": 1e-12, "atol": 1e-12}
+    torch.testing.assert_close(z.double(), want, **tol)
+    assert z.dtype == dtype and z.data_ptr() != d.data_ptr()
+    # in place (out=dist, also on a strided view) and into another tensor: the same bits
+    buf = torch.zeros(3, 5, 20, dtype=dtype)
+    view = buf[:, :, :17]
+    view.copy_(d)
+    assert zscore_rows(view, statistics=statistics, out=view) is view
+    assert torch.equal(view, z)
+    other = torch.empty_like(d)
+    assert zscore_rows(d, statistics=statistics, out=other) is other
+    assert torch.equal(other, z)
+    assert torch.equal(zscore_rows(d[0, 1], statistics=statistics), z[0, 1])  # one (R,) row
+    # a constant row is floored at eps, not divided by 0
+    flat = torch.full((2, 4), 3.0, dtype=dtype)
+    assert torch.equal(zscore_rows(flat, statistics=statistics), torch.zeros_like(flat))
+
+
+def test_zscore_rows_ignore_inf():
+    g = torch.Generator().manual_seed(3)
+    d = torch.rand(4, 12, generator=g, dtype=torch.float64)
+    with_inf = d.clone()
+    with_inf[0, 3:5] = float("inf")
+    with_inf[2, 11] = float("inf")
+    z = zscore_rows(with_inf, ignore_inf=True)
+    for row, want in zip(z, (_zscore_reference(r) for r in with_inf)):
+        torch.testing.assert_close(row, want, rtol=1e-12, atol=1e-12)
+    assert torch.isinf(z[0, 3:5]).all() and torch.isinf(z[2, 11])
+    # on finite rows it is the plain z-score, bit for bit
+    assert torch.equal(zscore_rows(d, ignore_inf=True), zscore_rows(d))
+    x = with_inf.clone()
+    zscore_rows(x, ignore_inf=True, out=x)
+    assert torch.equal(x, z)
+    with pytest.raises(ValueError, match="ignore_inf"):
+        zscore_rows(d, ignore_inf=True, statistics="torch")
+    with pytest.raises(ValueError, match="statistics"):
+        zscore_rows(d, statistics="welford")
+    with pytest.raises(ValueError, match="float"):
+        zscore_rows(torch.ones(3, 4, dtype=torch.long))
+
+
+def test_zscore_rows_statistics_keep_each_callers_bits():
+    """"torch" is torch.std_mean exactly; "sums" the two-pass sums of the window costs."""
+    g = torch.Generator().manual_seed(5)
+    d = torch.rand(6, 50, generator=g) * 10
+    std, mean = torch.std_mean(d, dim=-1, keepdim=True, correction=0)
+    assert torch.equal(zscore_rows(d, statistics="torch"), (d - mean) / std.clamp_min(1e-8))
+    n = d.shape[-1]
+    centred = d - d.sum(-1, keepdim=True) / n
+    std = torch.linalg.vector_norm(centred, dim=-1, keepdim=True) / n**0.5
+    assert torch.equal(zscore_rows(d), centred / std.clamp_min(1e-8))
 
 
 def loop_recognise(query, ref, size, stride, anchor):
@@ -207,3 +276,21 @@ def test_matcher_cuda_equals_cpu():
         gpu = SequenceMatcher(top_k=5)(ScaleEmbeddings(size, query.cuda(), ref.cuda()))
         assert torch.equal(gpu.ref_start.cpu(), cpu.ref_start)
         torch.testing.assert_close(gpu.cost.cpu(), cpu.cost, rtol=1e-5, atol=1e-3)
+
+
+def test_window_costs_with_speeds_normalised_equal_reference():
+    """Speed lines leaving the reference are +inf: left out of each row's z-score."""
+    g = torch.Generator().manual_seed(6)
+    ref = torch.randn(2, 60, 5, generator=g, dtype=torch.float64)
+    query = ref[:, 3:53] + 0.3 * torch.randn(2, 50, 5, generator=g, dtype=torch.float64)
+    size, speeds = 6, [0.8, 1.0, 1.25]
+    mt = SequenceMatcher(speeds=speeds)
+    starts = torch.arange(5, 25)
+    cost, choice = mt.window_costs(ScaleEmbeddings(size, query, ref), starts, normalise_windows=True)
+    seq = sequence_cost_speeds(pairwise_sq_dist(query, ref), size, speeds)[:, :, starts]  # [M,V,k,R]
+    rows = seq.flatten(0, 1)  # [M*V, k, R]
+    want = torch.stack([torch.stack([_zscore_reference(r) for r in head]) for head in rows])
+    best, pick = want.min(0)
+    torch.testing.assert_close(cost, best, rtol=1e-9, atol=1e-9)
+    fin = torch.isfinite(best)
+    assert torch.equal(choice[fin], pick[fin])

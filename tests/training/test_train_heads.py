@@ -8,10 +8,12 @@ import json
 import pytest
 import torch
 
-from mspr_torch.heads import HeadBank
+from mspr_torch.heads import HeadBank, LMNNLoss
 from mspr_torch.scales import Scale, build_tilings
 from mspr_torch.training import (
     HeadTrainer,
+    HeadTraining,
+    RefreshSchedule,
     knn_accuracy,
     load_head_bank,
     load_head_checkpoint,
@@ -61,7 +63,7 @@ def test_knn_accuracy_matches_loop():
 
 def test_resume_continues_and_matches_uninterrupted(problem, tmp_path):
     x, tilings = problem
-    kw = dict(batch_size=40, seed=3, patience=100)
+    kw = dict(settings=HeadTraining(batch_size=40, patience=100), seed=3)
     # "killed" after 2 epochs, then resumed up to 4
     train_heads(x, tilings, output_dir=tmp_path / "a", trainer={**QUIET, "max_epochs": 2}, **kw)
     first = load_head_checkpoint(tmp_path / "a" / "checkpoints" / "last.ckpt")
@@ -89,13 +91,14 @@ def test_resume_continues_and_matches_uninterrupted(problem, tmp_path):
 
 def test_checkpoint_contents_and_feature_size_check(problem, tmp_path):
     x, tilings = problem
-    train_heads(x, tilings, output_dir=tmp_path, trainer={**QUIET, "max_epochs": 1},
-                out_dim=5, extra_state={"pca": {"dim": 8}})
+    train_heads(x, tilings, HeadTraining(out_dim=5), output_dir=tmp_path,
+                trainer={**QUIET, "max_epochs": 1}, extra_state={"pca": {"dim": 8}})
     ckpt = load_head_checkpoint(tmp_path / "checkpoints" / "last.ckpt", expected_in_dim=8)
     assert ckpt.bank.keys == ["s6_o1", "s6_o2", "s12_o1", "s12_o2"]
     assert ckpt.bank.L.shape == (4, 5, 8)
     assert ckpt.extra_state == {"pca": {"dim": 8}}
     assert ckpt.hparams["loss"]["k_targets"] == 3
+    assert ckpt.hparams["refresh"] == {"every": 1, "tolerance": None, "max_every": 8}
     for a, b in zip(ckpt.tilings, tilings):
         assert a.key == b.key and a.offset == b.offset and torch.equal(a.labels, b.labels)
     with pytest.raises(ValueError, match="8-d features.*but the current features are 16-d"):
@@ -108,8 +111,8 @@ def test_init_state_is_the_start(problem, tmp_path):
     with torch.no_grad():
         init.L.mul_(0.5).add_(0.01)
     frozen = functools.partial(torch.optim.SGD, lr=0.0)  # no update: the result is the start
-    bank = train_heads(x, tilings, output_dir=tmp_path, trainer={**QUIET, "max_epochs": 1},
-                       init_state=init, optimizer=frozen)
+    bank = train_heads(x, tilings, HeadTraining(optimizer=frozen), output_dir=tmp_path,
+                       trainer={**QUIET, "max_epochs": 1}, init_state=init)
     torch.testing.assert_close(bank.L, init.L)
     with pytest.raises(ValueError, match="feature size 8 vs 6"):
         train_heads(x[:, :6], tilings, output_dir=tmp_path / "c", init_state=init, trainer=QUIET)
@@ -118,8 +121,6 @@ def test_init_state_is_the_start(problem, tmp_path):
 def test_module_rejects_mismatched_tilings(problem):
     x, tilings = problem
     bank = HeadBank([Scale(6, 2)], in_dim=8)
-    from mspr_torch.heads import LMNNLoss
-
     with pytest.raises(ValueError, match="do not match"):
         HeadTrainer(bank, LMNNLoss(), x, tilings)
 
@@ -128,13 +129,13 @@ def test_candidate_training_follows_the_dense_objective(problem, tmp_path):
     # Impostor candidates refreshed every epoch (slack 0.5) and the dense search every step
     # optimise the same loss here: same heads after 4 epochs, and no active term missed.
     x, tilings = problem
-    from mspr_torch.heads import LMNNLoss
-
-    kw = dict(batch_size=40, seed=1, patience=100, resume=False,
+    kw = dict(seed=1, resume=False,
               trainer={**QUIET, "max_epochs": 4, "precision": "64-true"})  # float64: no rounding noise
-    dense = train_heads(x, tilings, output_dir=tmp_path / "d", loss=LMNNLoss(max_candidates=None), **kw)
-    cand = train_heads(x, tilings, output_dir=tmp_path / "c",
-                       loss=LMNNLoss(max_candidates=64, candidate_slack=0.5, refresh_every=1), **kw)
+    dense = HeadTraining(loss=LMNNLoss(max_candidates=None), batch_size=40, patience=100)
+    cand = HeadTraining(loss=LMNNLoss(max_candidates=64, candidate_slack=0.5),
+                        refresh=RefreshSchedule(every=1), batch_size=40, patience=100)
+    dense = train_heads(x, tilings, dense, output_dir=tmp_path / "d", **kw)
+    cand = train_heads(x, tilings, cand, output_dir=tmp_path / "c", **kw)
     assert not torch.allclose(dense.L, HeadBank([Scale(6, 2), Scale(12, 2)], in_dim=8).L)
     torch.testing.assert_close(cand.L, dense.L, rtol=1e-9, atol=1e-10)
     import csv
@@ -151,14 +152,13 @@ def test_adaptive_refresh_interval_follows_the_dense_objective(problem, tmp_path
     x, tilings = problem
     import csv
 
-    from mspr_torch.heads import LMNNLoss
-
-    kw = dict(batch_size=40, seed=1, patience=100, resume=False,
-              trainer={**QUIET, "max_epochs": 6, "precision": "64-true"})
-    dense = train_heads(x, tilings, output_dir=tmp_path / "d", loss=LMNNLoss(max_candidates=None), **kw)
-    loss = LMNNLoss(max_candidates=64, candidate_slack=0.5, refresh_every=1, refresh_tolerance=0.0,
-                    max_refresh_every=4)
-    cand = train_heads(x, tilings, output_dir=tmp_path / "c", loss=loss, **kw)
+    kw = dict(seed=1, resume=False, trainer={**QUIET, "max_epochs": 6, "precision": "64-true"})
+    dense = HeadTraining(loss=LMNNLoss(max_candidates=None), batch_size=40, patience=100)
+    cand = HeadTraining(loss=LMNNLoss(max_candidates=64, candidate_slack=0.5),
+                        refresh=RefreshSchedule(every=1, tolerance=0.0, max_every=4),
+                        batch_size=40, patience=100)
+    dense = train_heads(x, tilings, dense, output_dir=tmp_path / "d", **kw)
+    cand = train_heads(x, tilings, cand, output_dir=tmp_path / "c", **kw)
     with open(tmp_path / "c" / "logs" / "version_0" / "metrics.csv") as f:
         rows = list(csv.DictReader(f))
     searches = [(int(r["epoch"]), float(r["train/refresh_every"]), r.get("train/impostors_missed_previous"))

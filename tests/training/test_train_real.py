@@ -6,6 +6,8 @@ fitted on day_left) so the check does not depend on the feature backbones.
 
 from __future__ import annotations
 
+import functools
+
 import cv2
 import numpy as np
 import pytest
@@ -13,7 +15,7 @@ import torch
 
 from mspr_torch.heads import HeadBank
 from mspr_torch.scales import Scale, build_tilings
-from mspr_torch.training import knn_accuracy, split_reference, train_heads
+from mspr_torch.training import HeadTraining, knn_accuracy, split_reference, train_heads
 
 
 def _frames(folder, n=200):
@@ -50,7 +52,9 @@ def test_lmnn_beats_euclidean_on_gardens_point(gardens_point_dir, tmp_path):
         return held, other
 
     held0, other0 = accuracies(HeadBank(scales, 16))
-    bank = train_heads(fl, tilings, output_dir=tmp_path, lr=1e-3, batch_size=None, patience=100,
+    adam = functools.partial(torch.optim.Adam, lr=1e-3)
+    settings = HeadTraining(optimizer=adam, batch_size=None, patience=100)
+    bank = train_heads(fl, tilings, settings, output_dir=tmp_path,
                        trainer={"max_epochs": 40, "enable_progress_bar": False,
                                 "enable_model_summary": False, "accelerator": "cpu"})
     held, other = accuracies(bank)

@@ -12,7 +12,39 @@ from omegaconf import OmegaConf
 
 from mspr_torch.matching import ScaleEmbeddings, SequenceMatcher
 from mspr_torch.paths import PROJECT_ROOT
-from mspr_torch.verification import CoarseToFine, MultiScaleMatch
+from mspr_torch.verification import (
+    AbsentScalesAsZero,
+    AgreementFusedRule,
+    CoarseToFine,
+    CoherenceRule,
+    FullHierarchy,
+    FusedRule,
+    GroupZScore,
+    MultiScaleMatch,
+    PaperRule,
+    PartialHierarchy,
+    RenormalisedMean,
+    StoufferZ,
+)
+
+CALIBRATIONS = {"mean": RenormalisedMean, "stouffer": StoufferZ, "absent_zero": AbsentScalesAsZero,
+                "group_zscore": GroupZScore}
+EXPONENTS = {"equal": 0.0, "sqrt_length": 0.5, "length": 1.0}
+
+
+def verifier(mode="fused", fine_margin=None, *, partial=True, scale_weights="length",
+             partial_confidence="absent_zero", confidence="fused", matcher=None):
+    """A CoarseToFine from the rule name and settings the loop references below speak of."""
+    if mode == "paper":
+        rule = PaperRule(fine_margin=0 if fine_margin is None else fine_margin)
+    elif mode == "coherence":
+        rule = CoherenceRule(fine_margin=2 if fine_margin is None else fine_margin)
+    else:
+        cls = AgreementFusedRule if confidence == "agreement" else FusedRule
+        rule = cls(fine_margin=2 if fine_margin is None else fine_margin,
+                   length_exponent=EXPONENTS[scale_weights])
+    hierarchy = PartialHierarchy(CALIBRATIONS[partial_confidence]()) if partial else FullHierarchy()
+    return CoarseToFine(rule=rule, hierarchy=hierarchy, matcher=matcher)
 
 
 def window_cost(query, ref, w, p, size):
@@ -63,7 +95,7 @@ def small_problem(seed=0, n=26):
 def test_paper_mode_equals_loop(margin):
     query, ref = small_problem()
     sizes = [3, 6, 9]
-    out = CoarseToFine(mode="paper", fine_margin=margin, partial=False, matcher=SequenceMatcher(chunk_rows=4))(
+    out = verifier(mode="paper", fine_margin=margin, partial=False, matcher=SequenceMatcher(chunk_rows=4))(
         [ScaleEmbeddings(s, query, ref) for s in reversed(sizes)]  # any order
     )
     assert isinstance(out, MultiScaleMatch) and out.sizes == (3, 6, 9)
@@ -83,7 +115,7 @@ def test_coherence_mode_equals_loop():
     """Strict coherence: frames without a full coarse window get no answer."""
     query, ref = small_problem(seed=4)
     sizes, m = [3, 8], 1
-    out = CoarseToFine(mode="coherence", fine_margin=m, partial=False)(
+    out = verifier(mode="coherence", fine_margin=m, partial=False)(
         [ScaleEmbeddings(s, query, ref) for s in sizes]
     )
     for a in range(7, query.shape[1]):
@@ -98,7 +130,7 @@ def test_coherence_mode_equals_loop():
 def test_fused_mode_equals_loop():
     query, ref = small_problem(seed=5, n=20)
     sizes = [3, 6]
-    out = CoarseToFine(mode="fused", fine_margin=1, scale_weights="equal", partial=False)(
+    out = verifier(mode="fused", fine_margin=1, scale_weights="equal", partial=False)(
         [ScaleEmbeddings(s, query, ref) for s in sizes]
     )
 
@@ -129,15 +161,19 @@ def test_single_scale_is_plain_recognition():
     emb = ScaleEmbeddings(5, query, ref)
     plain = SequenceMatcher()(emb).match
     for mode in ("paper", "coherence"):  # raw costs: exactly Algorithm 1
-        out = CoarseToFine(mode=mode)([emb])
+        out = verifier(mode=mode)([emb])
         assert torch.equal(out.match.index, plain.index)
         torch.testing.assert_close(out.match.cost, plain.cost)
 
 
 def test_errors():
     q, r = small_problem()
-    with pytest.raises(ValueError, match="mode"):
-        CoarseToFine(mode="best")
+    with pytest.raises(TypeError, match="CombinationRule"):
+        CoarseToFine(rule="fused")
+    with pytest.raises(TypeError, match="hierarchy"):
+        CoarseToFine(hierarchy=True)
+    with pytest.raises(ValueError, match="fine_margin"):
+        FusedRule(fine_margin=-1)
     with pytest.raises(ValueError, match="speed"):
         CoarseToFine(matcher=SequenceMatcher(speeds=[0.9, 1.1]))
     with pytest.raises(ValueError, match="same traverses"):
@@ -149,8 +185,9 @@ def test_configs_instantiate(name):
     cfg = OmegaConf.load(PROJECT_ROOT / "conf" / "verification" / f"{name}.yaml")
     matcher = instantiate(OmegaConf.load(PROJECT_ROOT / "conf" / "matching" / "sequence.yaml"))
     assert isinstance(matcher, SequenceMatcher)
-    ver = instantiate(cfg, matcher=matcher)
+    ver = instantiate(cfg)(matcher=matcher)  # _partial_: the matcher comes at run time
     assert isinstance(ver, CoarseToFine) and ver.matcher is matcher
+    assert ver.mode == {"paper": "paper", "coarse_to_fine": "fused", "coherence": "coherence"}[name]
     q, r = small_problem()
     out = ver([ScaleEmbeddings(s, q, r) for s in (3, 6)])
     assert out.match.index.shape == (q.shape[1],)
@@ -286,7 +323,7 @@ def partial_problem():
 def test_partial_paper_and_coherence_equal_loop(partial_problem, anchor, mode, margin):
     query, ref, costs = partial_problem
     sizes = [3, 6, 9]
-    out = CoarseToFine(mode=mode, fine_margin=margin, matcher=SequenceMatcher(anchor=anchor, chunk_rows=5))(
+    out = verifier(mode=mode, fine_margin=margin, matcher=SequenceMatcher(anchor=anchor, chunk_rows=5))(
         [ScaleEmbeddings(s, query, ref) for s in sizes]
     )
     ref_loop = loop_partial(costs, sizes, mode, margin, anchor)
@@ -308,7 +345,7 @@ def test_partial_paper_and_coherence_equal_loop(partial_problem, anchor, mode, m
 def test_partial_fused_equals_loop(partial_problem, anchor, calibration, confidence):
     query, ref, costs = partial_problem
     sizes = [3, 6, 9]
-    out = CoarseToFine(
+    out = verifier(
         mode="fused", fine_margin=1, scale_weights="length", partial_confidence=calibration,
         confidence=confidence, matcher=SequenceMatcher(anchor=anchor, chunk_rows=4),
     )([ScaleEmbeddings(s, query, ref) for s in sizes])
@@ -321,16 +358,27 @@ def test_partial_fused_equals_loop(partial_problem, anchor, calibration, confide
 def test_partial_equals_strict_where_every_scale_fits(mode):
     query, ref = small_problem(seed=3)
     emb = [ScaleEmbeddings(s, query, ref) for s in (3, 6, 9)]
-    strict = CoarseToFine(mode=mode, partial=False)(emb).match
-    part = CoarseToFine(mode=mode, partial=True)(emb).match
+    strict = verifier(mode=mode, partial=False)(emb).match
+    part = verifier(mode=mode, partial=True)(emb).match
     full = strict.answered | (torch.arange(query.shape[1]) >= 8)
     assert torch.equal(part.index[full], strict.index[full])
     torch.testing.assert_close(part.cost[full], strict.cost[full])
     assert (strict.index[:8] == -1).all() and (part.index[2:8] >= 0).all()
 
 
-def test_new_option_errors():
-    with pytest.raises(ValueError, match="partial_confidence"):
-        CoarseToFine(partial_confidence="max")
-    with pytest.raises(ValueError, match="confidence"):
-        CoarseToFine(confidence="votes")
+def test_option_errors():
+    with pytest.raises(TypeError, match="PartialConfidence"):
+        PartialHierarchy(confidence="max")
+    with pytest.raises(ValueError, match="length_exponent"):
+        FusedRule(length_exponent=-1)
+
+
+def test_default_is_fused_partial_absent_zero():
+    """The defaults of CoarseToFine() are those of conf/verification/coarse_to_fine.yaml."""
+    default = CoarseToFine()
+    conf = instantiate(OmegaConf.load(PROJECT_ROOT / "conf" / "verification" / "coarse_to_fine.yaml"))()
+    for ver in (default, conf):
+        assert type(ver.rule) is FusedRule and ver.rule.fine_margin == 2 and ver.rule.restrict
+        assert ver.rule.length_exponent == 1.0
+        assert isinstance(ver.hierarchy, PartialHierarchy)
+        assert type(ver.hierarchy.confidence) is AbsentScalesAsZero

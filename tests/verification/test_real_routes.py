@@ -24,7 +24,7 @@ from realdata import PAIRS, pair_features, scores
 
 from mspr_torch.matching import ScaleEmbeddings, SequenceMatcher
 from mspr_torch.paths import data_root
-from mspr_torch.verification import CoarseToFine
+from mspr_torch.verification import CoarseToFine, FullHierarchy, PaperRule
 
 log = logging.getLogger(__name__)
 SIZES = (4, 8, 16, 32)
@@ -46,8 +46,9 @@ def test_default_verification(name, min_r100p, beats_best):
     emb = [ScaleEmbeddings(s, q, r) for s in SIZES]
     single = {s: scores(matcher(e).match, gt) for s, e in zip(SIZES, emb)}
     fused = scores(CoarseToFine(matcher=matcher)(emb).match, gt)
-    strict = scores(CoarseToFine(partial=False, matcher=matcher)(emb).match, gt)
-    paper = scores(CoarseToFine(mode="paper", fine_margin=0, partial=False, matcher=matcher)(emb).match, gt)
+    strict = scores(CoarseToFine(hierarchy=FullHierarchy(), matcher=matcher)(emb).match, gt)
+    paper = scores(CoarseToFine(rule=PaperRule(fine_margin=0), hierarchy=FullHierarchy(),
+                                matcher=matcher)(emb).match, gt)
     best = max(single.values())
     print(f"\n{name}: S{SIZES[0]} {single[SIZES[0]][:2]}  best single {best[:2]}  "
           f"default {fused[:2]}  strict {strict[:2]}  paper {paper[:2]}")

@@ -6,10 +6,10 @@ then aggregates the runs into ``study.csv``, ``study.md``, ``study_r100p.png`` a
 ``study_auc.png`` with bootstrap intervals over query frames and a paired test of every
 setting against the single smallest scale. How to read them: docs/parameter_studies.md.
 
-    python benchmarks/param_study.py dataset=gardens_point dataset.reference=day_right \
+    python experiments/param_study.py dataset=gardens_point dataset.reference=day_right \
         dataset.query=night_right features=pixels \
         [--counts 1,2,3,4,5,6] [--ratios 1,2,3,4,5] [--seeds 0] [--out DIR] [--resamples 1000]
-    python benchmarks/param_study.py --quick          # CI: 2 settings, 2 epochs, small route
+    python experiments/param_study.py --quick          # CI: 2 settings, 2 epochs, small route
 
 Scales come from conf/scales/paper.yaml: ``make_scales(smallest=6, ratio=2^(k/4),
 count, offsets=4)``. Settings whose longest scale exceeds the route are reported as
@@ -35,16 +35,20 @@ from hydra import compose, initialize_config_dir
 from hydra.utils import instantiate
 from omegaconf import DictConfig
 
-import mspr_torch.run as run
-from mspr_torch.files import atomic_open
-from mspr_torch.paths import PROJECT_ROOT
-from mspr_torch.studies import (
+#: The checkout this script belongs to: put first on sys.path, so that the script runs
+#: from the project root with or without the package installed.
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+import mspr_torch.run as run  # noqa: E402
+from mspr_torch.files import atomic_open  # noqa: E402
+from mspr_torch.studies import (  # noqa: E402
     QueryOutcomes,
-    StudyRow,
     StudySetting,
     aggregate_study,
     format_study_markdown,
     infeasible_reason,
+    plot_study_rows,
     point_metrics,
     read_matches_csv,
     study_settings,
@@ -53,7 +57,7 @@ from mspr_torch.studies import (
 
 log = logging.getLogger("param_study")
 
-CONF_DIR = PROJECT_ROOT / "conf"
+CONF_DIR = ROOT / "conf"
 METHODS = ("multi_scale", "multi_scale_paper", "single_scale")
 BASELINE_METHOD = "single_scale"
 RUN_RECORD = "study_run.json"
@@ -217,58 +221,10 @@ def load_outcomes(
     return outcomes
 
 
-def plot(
-    rows: list[StudyRow], out: Path, title: str, baseline_sizes: tuple, level: float
-) -> list[Path]:
-    from mspr_torch.eval import plots  # the only matplotlib importer
-
-    paths = []
-    base = next(
-        (r for r in rows if r.ok and r.sizes == baseline_sizes and r.method == BASELINE_METHOD),
-        None,
-    )
-    for metric, label in (
-        ("r100p", "recall at 100 % precision"),
-        ("auc", "area under the PR curve"),
-    ):
-        lines = {}
-        for k in sorted({r.ratio_k for r in rows}):
-            pts = sorted(
-                (r for r in rows if r.method == "multi_scale" and r.ratio_k == k),
-                key=lambda r: r.count,
-            )
-            lines[f"ratio 2^({k}/4) = {pts[0].ratio:.3f}"] = (
-                [r.count for r in pts],
-                [getattr(r, metric) for r in pts],
-                [getattr(r, f"{metric}_lo") for r in pts],
-                [getattr(r, f"{metric}_hi") for r in pts],
-            )
-        ref = (
-            None
-            if base is None
-            else (
-                getattr(base, metric),
-                getattr(base, metric + "_lo"),
-                getattr(base, metric + "_hi"),
-            )
-        )
-        path = out / f"study_{metric}.png"
-        plots.plot_study(
-            lines,
-            path,
-            ylabel=f"{label} (multi_scale)",
-            title=f"{title}\nerror bars: {100 * level:g} % bootstrap over query frames",
-            baseline=ref,
-            baseline_label=f"single scale {baseline_sizes[0]:g} ({BASELINE_METHOD})",
-        )
-        paths.append(path)
-    return paths
-
-
 def main(argv: list[str] | None = None) -> Path:
     """Run the study; returns the study folder."""
     args, user = parse_args(sys.argv[1:] if argv is None else argv)
-    out = args.out or PROJECT_ROOT / "outputs" / "param_study" / datetime.now().strftime(
+    out = args.out or ROOT / "outputs" / "param_study" / datetime.now().strftime(
         "%Y-%m-%d_%H-%M-%S"
     )
     out = out.resolve()
@@ -340,7 +296,10 @@ def main(argv: list[str] | None = None) -> Path:
     with atomic_open(out / "study.md") as f:
         f.write(md)
     if not args.no_plots:
-        plot(rows, out, title, baseline_sizes, args.level)
+        plot_study_rows(
+            rows, out, title=title, baseline_sizes=baseline_sizes, level=args.level,
+            baseline_method=BASELINE_METHOD,
+        )
     print(md)
     print(f"study: {out}")
     return out

@@ -1,0 +1,305 @@
+"""Combination rules: how the coarse scales' hypotheses decide the fine answer.
+
+Every rule sees, for a chunk of query windows, each available scale's cost row over
+all reference starts and each scale's own best start (Eq. 8), and returns the final
+reference start and its confidence as a cost. Candidate ranges are those of
+Algorithm 2 (Chen et al. 2016, §3.6, Eq. 9): a coarse scale S_c with best start P_c
+admits fine starts in [P_c - m, P_c + S_c - S_1 + m], m = ``fine_margin``.
+
+- :class:`PaperRule`: Algorithm 2 as written, the lowest fine cost among the
+  candidates wins and is the confidence.
+- :class:`CoherenceRule`: the earlier multi-scale papers' rule, the fine scale's own
+  hypothesis is kept only when every coarser window overlaps it.
+- :class:`FusedRule` (default): every scale's z-scored cost at the same alignment
+  counts in the decision and in the confidence.
+- :class:`AgreementFusedRule`: the fused rule with its confidence scaled by the
+  fraction of coarse scales that agree (kept because it documents a result, see
+  ``docs/design.md``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import ClassVar
+
+import torch
+
+from mspr_torch.verification.hierarchy import HierarchyPolicy
+
+Costs = tuple[torch.Tensor, torch.Tensor]
+
+
+class CombinationRule:
+    """Base of the combination rules.
+
+    Args:
+        fine_margin: frames added on both sides of each candidate range (the paper: 0);
+            also the overlap tolerance of the coherence and agreement checks.
+    """
+
+    #: Name written to ``metrics.json`` (``mode``) and shown in tables.
+    name: ClassVar[str] = ""
+    #: Whether the scales' window cost rows are z-scored over reference starts first.
+    normalise_windows: ClassVar[bool] = False
+
+    def __init__(self, *, fine_margin: int = 2) -> None:
+        if not isinstance(fine_margin, int) or isinstance(fine_margin, bool) or fine_margin < 0:
+            raise ValueError(f"fine_margin must be a non-negative int (frames), got {fine_margin!r}")
+        self.fine_margin = fine_margin
+
+    def combine(
+        self,
+        rows: list[torch.Tensor],
+        hyp: torch.Tensor,
+        sizes: Sequence[int],
+        alpha: Sequence[int],
+        all_sizes: Sequence[int],
+        hierarchy: HierarchyPolicy,
+    ) -> Costs:
+        """Final start and confidence of a chunk of k windows from the C' scales available.
+
+        Args:
+            rows: per available scale (k, R - S_s + 1) window costs (z-scored when
+                :attr:`normalise_windows`), smallest scale first.
+            hyp: (C', k) long each available scale's unrestricted best start.
+            sizes: the C' available window lengths S, smallest first.
+            alpha: their anchor offsets inside the window.
+            all_sizes: the C window lengths of the whole hierarchy.
+            hierarchy: the partial-hierarchy policy (for confidence rescaling).
+
+        Returns:
+            start: (k,) long final reference start (-1 where none).
+            cost: (k,) its confidence as a cost (+inf where none).
+        """
+        if len(sizes) == 1:  # Algorithm 1
+            best, arg = rows[0].min(dim=1)
+            return arg, best
+        return self.verify(rows, hyp, sizes, alpha, all_sizes, hierarchy)
+
+    def verify(
+        self,
+        rows: list[torch.Tensor],
+        hyp: torch.Tensor,
+        sizes: Sequence[int],
+        alpha: Sequence[int],
+        all_sizes: Sequence[int],
+        hierarchy: HierarchyPolicy,
+    ) -> Costs:
+        """As :meth:`combine`, with at least one coarser scale available."""
+        raise NotImplementedError
+
+    def finalise(self, cost: torch.Tensor, n_scales: torch.Tensor, hierarchy: HierarchyPolicy) -> torch.Tensor:
+        """Adjust all windows' confidences once every chunk is done (default: unchanged).
+
+        Args:
+            cost: (K,) confidences. n_scales: (K,) long scales each window used.
+        """
+        return cost
+
+    def candidate_ranges(self, n_starts: int, hyp: torch.Tensor, sizes: Sequence[int]) -> torch.Tensor:
+        """Which fine starts each coarse scale admits.
+
+        Args:
+            n_starts: P_1 = R - S_1 + 1 fine reference starts.
+            hyp: (C', k) long best starts, the fine scale's first.
+            sizes: the C' window lengths.
+
+        Returns:
+            (C' - 1, k, P_1) bool.
+        """
+        m, s1 = self.fine_margin, sizes[0]
+        p1 = torch.arange(n_starts, device=hyp.device)
+        lo = hyp[1:] - m  # [C, k]
+        hi = hyp[1:] + torch.tensor([s - s1 + m for s in sizes[1:]], device=hyp.device)[:, None]
+        return (p1[None, None] >= lo[..., None]) & (p1[None, None] <= hi[..., None])  # [C, k, P1]
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}(fine_margin={self.fine_margin})"
+
+
+class PaperRule(CombinationRule):
+    """Algorithm 2 / Eq. 9: the lowest fine cost among the coarse scales' candidate ranges.
+
+    Args:
+        fine_margin: frames added to each candidate range (the paper: 0).
+    """
+
+    name = "paper"
+
+    def __init__(self, *, fine_margin: int = 0) -> None:
+        super().__init__(fine_margin=fine_margin)
+
+    def verify(self, rows, hyp, sizes, alpha, all_sizes, hierarchy) -> Costs:
+        fine_cost = rows[0]
+        in_range = self.candidate_ranges(fine_cost.shape[1], hyp, sizes)
+        masked = torch.where(in_range, fine_cost[None], torch.full_like(fine_cost[None], float("inf")))
+        cand_cost, cand_start = masked.min(dim=2)  # [C, k]
+        best_c = cand_cost.argmin(dim=0)  # lowest fine cost; ties -> finer coarse scale
+        return (
+            cand_start.gather(0, best_c[None]).squeeze(0),
+            cand_cost.gather(0, best_c[None]).squeeze(0),
+        )
+
+
+class CoherenceRule(CombinationRule):
+    """Keep the fine hypothesis only when every coarser window overlaps it.
+
+    Rejected windows get no answer (index -1, cost +inf): they count as missed, never
+    as false positives.
+
+    Args:
+        fine_margin: overlap tolerance in frames.
+    """
+
+    name = "coherence"
+
+    def verify(self, rows, hyp, sizes, alpha, all_sizes, hierarchy) -> Costs:
+        p = hyp[0]
+        ok = overlaps(p, sizes[0], hyp[1:], sizes[1:], self.fine_margin).all(0)
+        best = rows[0].gather(1, p[:, None]).squeeze(1)
+        return torch.where(ok, p, -1), torch.where(ok, best, torch.full_like(best, float("inf")))
+
+
+class FusedRule(CombinationRule):
+    """Weighted mean of every scale's z-scored window cost at the same alignment.
+
+    Each scale's cost row is z-scored over all reference starts (comparable across
+    scales and heads). A fine start p is scored by the weighted mean over scales of
+    their z-scored costs at the same alignment (scale S_c's reference start
+    p + a_1 - a_c, a_s the anchor offsets); the answer is the lowest score among the
+    candidate ranges (``restrict``) or among all starts, and that score is the
+    confidence. Longer windows carry more evidence, hence weights S^e (default e = 1).
+
+    Args:
+        fine_margin: frames added to each candidate range. With ``"end"`` anchors the
+            fine window's aligned position is the top of the paper's range, so a
+            margin of a couple of frames keeps one-frame offsets reachable.
+        restrict: search only the coarse candidate ranges (True) or all starts.
+        length_exponent: e of the scale weights S^e: 0 equal, 0.5 sqrt S, 1 S.
+    """
+
+    name = "fused"
+    normalise_windows = True
+
+    def __init__(self, *, fine_margin: int = 2, restrict: bool = True, length_exponent: float = 1.0) -> None:
+        super().__init__(fine_margin=fine_margin)
+        if not 0.0 <= float(length_exponent) <= 4.0:
+            raise ValueError(f"length_exponent must be in [0, 4], got {length_exponent!r}")
+        self.restrict = bool(restrict)
+        self.length_exponent = float(length_exponent)
+
+    def raw_weights(self, sizes: Sequence[int]) -> list[float]:
+        """Unnormalised weight S^e of each scale."""
+        return [float(s) ** self.length_exponent for s in sizes]
+
+    def weights(self, sizes: Sequence[int]) -> list[float]:
+        """Weights of the given scales, summing to 1."""
+        w = self.raw_weights(sizes)
+        total = sum(w)
+        return [v / total for v in w]
+
+    def combine(self, rows, hyp, sizes, alpha, all_sizes, hierarchy) -> Costs:
+        if len(sizes) == 1:  # Algorithm 1 on z-scored costs
+            best, arg = rows[0].min(dim=1)
+            return arg, self.calibrate(best, arg, hyp, sizes, all_sizes, [1.0], hierarchy)
+        return self.verify(rows, hyp, sizes, alpha, all_sizes, hierarchy)
+
+    def verify(self, rows, hyp, sizes, alpha, all_sizes, hierarchy) -> Costs:
+        weights = self.weights(sizes)
+        fused = fused_scores(rows, alpha, weights)  # [k, P1]
+        if self.restrict:
+            in_range = self.candidate_ranges(fused.shape[1], hyp, sizes)
+            fused = torch.where(in_range.any(0), fused, torch.full_like(fused, float("inf")))
+        best, arg = fused.min(dim=1)
+        best = self.calibrate(best, arg, hyp, sizes, all_sizes, weights, hierarchy)
+        return torch.where(torch.isfinite(best), arg, -1), best
+
+    def calibrate(
+        self,
+        best: torch.Tensor,
+        arg: torch.Tensor,
+        hyp: torch.Tensor,
+        sizes: Sequence[int],
+        all_sizes: Sequence[int],
+        weights: Sequence[float],
+        hierarchy: HierarchyPolicy,
+    ) -> torch.Tensor:
+        """Confidence of the answers: the fused score, rescaled for partial hierarchies.
+
+        Args:
+            best: (k,) fused scores of the answers. arg: (k,) long their fine starts.
+            hyp: (C', k) long the available scales' own best starts.
+            sizes: the C' available sizes. all_sizes: the C sizes of the hierarchy.
+            weights: the available scales' weights, summing to 1.
+            hierarchy: the partial-hierarchy policy.
+
+        Returns:
+            (k,) confidences as costs.
+        """
+        factor = hierarchy.factor(weights, self.raw_weights(all_sizes))
+        return best if factor is None else best * factor
+
+    def finalise(self, cost, n_scales, hierarchy) -> torch.Tensor:
+        return hierarchy.finalise(cost, n_scales)
+
+    def __repr__(self) -> str:
+        return (f"{type(self).__name__}(fine_margin={self.fine_margin}, restrict={self.restrict}, "
+                f"length_exponent={self.length_exponent})")
+
+
+class AgreementFusedRule(FusedRule):
+    """The fused rule, its confidence times the fraction of agreeing coarse scales.
+
+    A coarse scale agrees when its own hypothesis overlaps the answer within
+    ``fine_margin``; absent scales (partial hierarchies) do not agree.
+    """
+
+    def calibrate(self, best, arg, hyp, sizes, all_sizes, weights, hierarchy) -> torch.Tensor:
+        best = super().calibrate(best, arg, hyp, sizes, all_sizes, weights, hierarchy)
+        if len(all_sizes) > 1:
+            agree = overlaps(arg, sizes[0], hyp[1:], sizes[1:], self.fine_margin).sum(0)  # (k,)
+            best = best * (agree.to(best.dtype) / (len(all_sizes) - 1))
+        return best
+
+
+def fused_scores(rows: list[torch.Tensor], alpha: Sequence[int], weights: Sequence[float]) -> torch.Tensor:
+    """Weighted mean over scales of z-scored window costs at the alignment of each fine start.
+
+    Args:
+        rows: per scale (k, R - S_s + 1) z-scored costs, smallest scale first.
+        alpha: anchor offsets. weights: per scale, summing to 1.
+
+    Returns:
+        (k, R - S_1 + 1) fused scores; +inf where a scale's aligned window leaves the
+        reference.
+    """
+    fine = rows[0]
+    total = fine * weights[0]
+    n_p1 = fine.shape[1]
+    for row, a, wt in zip(rows[1:], alpha[1:], weights[1:]):
+        shift = alpha[0] - a  # coarse start = fine start + shift (shift <= 0)
+        aligned = torch.full_like(fine, float("inf"))
+        # fine start p -> coarse start p + shift, valid in 0..P_c - 1
+        p_lo = max(0, -shift)
+        p_hi = min(n_p1, row.shape[1] - shift)
+        if p_hi > p_lo:
+            aligned[:, p_lo:p_hi] = row[:, p_lo + shift : p_hi + shift]
+        total = total + wt * aligned
+    return total
+
+
+def overlaps(
+    start: torch.Tensor, size: int, coarse_start: torch.Tensor, coarse_sizes: Sequence[int], margin: int
+) -> torch.Tensor:
+    """Whether a fine window overlaps each coarse scale's window (within ``margin`` frames).
+
+    Args:
+        start: (k,) long fine reference starts. size: S_1.
+        coarse_start: (C, k) long coarse reference starts. coarse_sizes: their S_c.
+        margin: overlap tolerance in frames.
+
+    Returns:
+        (C, k) bool.
+    """
+    s_c = torch.tensor(list(coarse_sizes), dtype=torch.long, device=start.device)[:, None]  # [C, 1]
+    return (start[None] - margin < coarse_start + s_c) & (coarse_start < start[None] + size + margin)

@@ -1,0 +1,104 @@
+"""Target-neighbour and impostor-candidate selection against plain loops."""
+
+from __future__ import annotations
+
+import torch
+
+from mspr_torch.heads import select_impostor_candidates, select_target_neighbours
+
+
+def loop_targets(x, labels, k):
+    n = x.shape[0]
+    out = torch.full((n, k), -1, dtype=torch.long)
+    for i in range(n):
+        cands = [(float(((x[i] - x[j]) ** 2).sum()), j) for j in range(n)
+                 if j != i and labels[j] == labels[i]]
+        cands.sort()
+        for t, (_, j) in enumerate(cands[:k]):
+            out[i, t] = j
+    return out
+
+
+def test_select_targets_matches_loop():
+    g = torch.Generator().manual_seed(0)
+    x = torch.randn(15, 4, generator=g, dtype=torch.float64)
+    labels = torch.tensor([0] * 5 + [1] * 2 + [2] * 1 + [3] * 7)
+    got = select_target_neighbours(x, labels, 3)
+    assert torch.equal(got, loop_targets(x, labels, 3))
+    assert (got[5:7, 1:] == -1).all() and (got[7] == -1).all()  # small fields are padded
+    # (H, N) labels: per head equals the single-head result
+    labels2 = torch.stack([labels, torch.arange(15) // 4])
+    both = select_target_neighbours(x, labels2, 3, max_chunk_elements=7)  # forces chunking
+    assert torch.equal(both[0], got)
+    assert torch.equal(both[1], loop_targets(x, labels2[1], 3))
+
+
+def test_select_targets_within_fields_of_any_layout():
+    # Fields of different sizes, not contiguous in frame order, one frame alone: the
+    # per-field search equals the search over all frames.
+    g = torch.Generator().manual_seed(7)
+    x = torch.randn(40, 5, generator=g, dtype=torch.float64)
+    labels = torch.randint(0, 6, (40,), generator=g)
+    labels[17] = 9  # a field of one frame: no target
+    got = select_target_neighbours(x, labels, 4, max_chunk_elements=50)  # forces field chunks
+    assert torch.equal(got, loop_targets(x, labels, 4))
+    assert (got[17] == -1).all()
+
+
+def test_candidate_search_matches_loop():
+    g = torch.Generator().manual_seed(5)
+    x = torch.randn(20, 3, generator=g, dtype=torch.float64)
+    labels = torch.arange(20) // 4
+    targets = select_target_neighbours(x, labels, 2)
+    margin, slack = 1.0, 0.5
+    found = select_impostor_candidates(x, labels, targets, margin, slack, max_candidates=20,
+                                       max_chunk_elements=30)
+    d = torch.cdist(x, x) ** 2
+    n_active = 0
+    for i in range(20):
+        thr = (max(d[i, j] for j in targets[i].tolist()) + margin) * (1 + slack)
+        want = sorted((d[i, l].item(), l) for l in range(20) if labels[l] != labels[i] and d[i, l] < thr)
+        got = [l for l in found.index[i].tolist() if l >= 0]
+        assert got == [l for _, l in want]  # all impostors in the radius, nearest first
+        n_active += sum(int(d[i, l] < d[i, j] + margin) for j in targets[i].tolist()
+                        for l in range(20) if labels[l] != labels[i])
+    assert found.n_active == n_active > 0 and found.n_missed == 0 and found.n_overflow == 0
+    # a cap of 2 keeps the 2 nearest and counts the active terms it loses
+    capped = select_impostor_candidates(x, labels, targets, margin, slack, max_candidates=2)
+    assert capped.index.shape == (20, 2)
+    assert torch.equal(capped.index, found.index[:, :2])
+    assert capped.n_overflow > 0 and 0 < capped.n_missed < n_active
+    # staleness: the capped set judged as "previous" misses exactly what it misses now
+    again = select_impostor_candidates(x, labels, targets, margin, slack, 20, previous=capped.index)
+    assert again.n_missed_previous == capped.n_missed
+
+
+def test_candidate_search_counts_capped_rows_and_staleness_like_a_loop():
+    g = torch.Generator().manual_seed(8)
+    x = torch.randn(30, 3, generator=g, dtype=torch.float64)
+    labels = torch.stack([torch.arange(30) // 5, (torch.arange(30) + 2) // 5])
+    targets = select_target_neighbours(x, labels, 2)
+    margin, slack, cap = 1.0, 0.3, 3
+    prev = torch.randint(-1, 30, (2, 30, 4), generator=g)
+    found = select_impostor_candidates(x.expand(2, -1, -1), labels, targets, margin, slack, cap, previous=prev,
+                                       max_chunk_elements=100)
+    d = torch.cdist(x, x) ** 2
+    n_active = n_missed = n_prev = n_over = 0
+    for h in range(2):
+        for i in range(30):
+            tj = [j for j in targets[h, i].tolist() if j >= 0]
+            imp = [l for l in range(30) if labels[h, l] != labels[h, i]]
+            radius = (max(d[i, j] for j in tj) + margin) * (1 + slack)
+            inside = sorted((d[i, l].item(), l) for l in imp if d[i, l] < radius)
+            n_over += len(inside) > cap
+            kept = [l for _, l in inside[:cap]]
+            assert [l for l in found.index[h, i].tolist() if l >= 0] == kept
+            for j in tj:
+                for l in imp:
+                    if d[i, l] < d[i, j] + margin:
+                        n_active += 1
+                        n_missed += l not in kept
+                        n_prev += l not in prev[h, i].tolist()
+    assert n_over > 0 and n_missed > 0
+    assert (found.n_active, found.n_missed, found.n_missed_previous, found.n_overflow) == (
+        n_active, n_missed, n_prev, n_over)

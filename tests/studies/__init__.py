@@ -1,0 +1,1 @@
+"""Tests of mspr_torch.studies and of the parameter-study experiment."""

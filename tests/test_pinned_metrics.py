@@ -1,0 +1,74 @@
+"""Every metric of the demo run and of ``bench_accuracy.py --quick``, pinned.
+
+The files under ``tests/pinned/`` hold the ``metrics.json`` methods blocks of
+``python train.py`` (the demo route, full default training) and of
+``python benchmarks/bench_accuracy.py --quick`` (Corridor, pixels, 3 epochs). A
+change that is meant to leave results alone (a restructuring, a faster kernel with
+the same arithmetic) must keep them: on the machine they were recorded on, every
+value came out bit-identical across the restructurings since. Counts must match
+exactly; floats within 1e-9 relative, which allows only for another CPU's rounding
+in BLAS kernels, far below one flipped query (1/597 on the demo route).
+
+A change that is meant to move results regenerates them with the two commands
+above and says why in its commit.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from mspr_torch.paths import PROJECT_ROOT, data_root
+
+PINNED = Path(__file__).parent / "pinned"
+REL_TOL = 1e-9
+
+
+def _run(args: list[str], cwd: Path) -> None:
+    env = {**os.environ, "MPLBACKEND": "Agg", "MSPR_DATA_DIR": str(data_root())}
+    proc = subprocess.run([sys.executable, *args], cwd=cwd, env=env, capture_output=True, text=True)
+    if proc.returncode != 0:
+        raise AssertionError(f"{' '.join(args)} failed:\n{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}")
+
+
+def _compare(got_path: Path, pinned_path: Path) -> None:
+    got = json.loads(got_path.read_text())
+    want = json.loads(pinned_path.read_text())
+    assert got["dataset"] == want["dataset"]
+    assert list(got["methods"]) == list(want["methods"]), "methods or their order changed"
+    diffs = []
+    for method, expected in want["methods"].items():
+        actual = got["methods"][method]
+        assert set(actual) == set(expected), f"{method}: keys {sorted(actual)} != {sorted(expected)}"
+        for key, v in expected.items():
+            a = actual[key]
+            same = (
+                math.isclose(a, v, rel_tol=REL_TOL, abs_tol=0.0)
+                if isinstance(v, float) and isinstance(a, float)
+                else a == v
+            )
+            if not same:
+                diffs.append(f"{method}.{key}: pinned {v!r}, now {a!r}")
+    assert not diffs, "pinned metrics changed:\n" + "\n".join(diffs)
+
+
+@pytest.mark.slow
+def test_demo_run_metrics_are_pinned(tmp_path):
+    out = tmp_path / "demo"
+    _run(["train.py", f"paths.output_dir={out}", "trainer.enable_progress_bar=false",
+          "eval.plots=false", f"paths.cache_dir={tmp_path / 'cache'}"], PROJECT_ROOT)
+    _compare(out / "metrics.json", PINNED / "demo.json")
+
+
+@pytest.mark.slow
+def test_bench_accuracy_quick_metrics_are_pinned(tmp_path, corridor_dir):
+    out = tmp_path / "quick"
+    _run(["benchmarks/bench_accuracy.py", "--quick", "--out", str(out),
+          f"paths.cache_dir={tmp_path / 'cache'}"], PROJECT_ROOT)
+    _compare(out / "corridor_pixels" / "metrics.json", PINNED / "bench_accuracy_quick_corridor_pixels.json")
