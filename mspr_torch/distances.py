@@ -30,16 +30,13 @@ def _check_pair(query: torch.Tensor, ref: torch.Tensor) -> None:
             raise ValueError(f"{name} must be a (..., N, E) tensor, got {got}")
         if not x.is_floating_point():
             raise ValueError(f"{name} must be floating point, got {x.dtype}")
-    if query.shape[:-2] != ref.shape[:-2] or query.shape[-1] != ref.shape[-1]:
-        raise ValueError(
-            f"query (..., Q, E) and ref (..., R, E) must share leading dims and E, got "
-            f"query {tuple(query.shape)} and ref {tuple(ref.shape)}"
-        )
-    if ref.dtype != query.dtype or ref.device != query.device:
-        raise ValueError(
-            f"query and ref must share dtype and device, got {query.dtype}/{query.device} "
-            f"and {ref.dtype}/{ref.device}"
-        )
+    q, r = query, ref
+    if (q.shape[:-2], q.shape[-1]) != (r.shape[:-2], r.shape[-1]):
+        raise ValueError(f"query (..., Q, E) and ref (..., R, E) must share leading dims and E, "
+                         f"got query {tuple(q.shape)} and ref {tuple(r.shape)}")
+    if (q.dtype, q.device) != (r.dtype, r.device):
+        raise ValueError(f"query and ref must share dtype and device, got {q.dtype}/{q.device} "
+                         f"and {r.dtype}/{r.device}")
 
 
 def augment_query(query: torch.Tensor) -> torch.Tensor:

@@ -21,6 +21,8 @@ from collections.abc import Sequence
 
 import torch
 
+from mspr_torch.matching import zscore_rows
+
 
 class PartialConfidence:
     """How a weighted-mean confidence over C' < C scales is made comparable with full ones.
@@ -81,8 +83,7 @@ class GroupZScore(PartialConfidence):
         for g in torch.unique(n_scales).tolist():
             sel = (n_scales == g) & torch.isfinite(cost)
             if sel.any():
-                v = cost[sel]
-                out[sel] = (v - v.mean()) / v.std(unbiased=False).clamp_min(1e-8)
+                out[sel] = zscore_rows(cost[sel], statistics="torch")
         return out
 
 
