@@ -21,6 +21,7 @@ from mspr_torch.verification.rules import (
     CombinationRule,
     FusedRule,
     PaperRule,
+    WindowChunk,
 )
 
 __all__ = [
@@ -38,4 +39,5 @@ __all__ = [
     "PartialHierarchy",
     "RenormalisedMean",
     "StoufferZ",
+    "WindowChunk",
 ]

@@ -26,7 +26,7 @@ from mspr_torch.matching.single_scale import (
     anchor_offset,
 )
 from mspr_torch.verification.hierarchy import FullHierarchy, HierarchyPolicy, PartialHierarchy
-from mspr_torch.verification.rules import CombinationRule, FusedRule
+from mspr_torch.verification.rules import CombinationRule, FusedRule, WindowChunk
 
 
 @dataclass(frozen=True)
@@ -164,9 +164,10 @@ class CoarseToFine(nn.Module):
                     hyp_cost[si, win] = best
                     hyp_head[si, win] = choice.gather(1, arg[:, None]).squeeze(1)
                     rows.append(cost)
-                start, conf = self.rule.combine(
-                    rows, hyp_start[:n_sc, win], sizes[:n_sc], sub_alpha, sizes, self.hierarchy
+                chunk = WindowChunk(
+                    rows, hyp_start[:n_sc, win], tuple(sizes[:n_sc]), tuple(sub_alpha), tuple(sizes)
                 )
+                start, conf = self.rule.combine(chunk, self.hierarchy)
                 final_start[win], final_cost[win] = start, conf
         final_cost = self.rule.finalise(final_cost, n_avail, self.hierarchy)
         final_start = torch.where(torch.isfinite(final_cost), final_start, -1)

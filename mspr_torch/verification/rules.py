@@ -20,6 +20,7 @@ admits fine starts in [P_c - m, P_c + S_c - S_1 + m], m = ``fine_margin``.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 from typing import ClassVar
 
 import torch
@@ -27,6 +28,26 @@ import torch
 from mspr_torch.verification.hierarchy import HierarchyPolicy
 
 Costs = tuple[torch.Tensor, torch.Tensor]
+
+
+@dataclass(frozen=True)
+class WindowChunk:
+    """What a rule sees of a chunk of k query windows verified with C' scales.
+
+    Attributes:
+        rows: per available scale (k, R - S_s + 1) window costs (z-scored when the
+            rule's :attr:`~CombinationRule.normalise_windows`), smallest scale first.
+        hyp: (C', k) long each available scale's unrestricted best start.
+        sizes: the C' available window lengths S, smallest first.
+        alpha: their anchor offsets inside the window.
+        all_sizes: the C window lengths of the whole hierarchy.
+    """
+
+    rows: list[torch.Tensor]
+    hyp: torch.Tensor
+    sizes: tuple[int, ...]
+    alpha: tuple[int, ...]
+    all_sizes: tuple[int, ...]
 
 
 class CombinationRule:
@@ -47,44 +68,23 @@ class CombinationRule:
             raise ValueError(f"fine_margin must be a non-negative int (frames), got {fine_margin!r}")
         self.fine_margin = fine_margin
 
-    def combine(
-        self,
-        rows: list[torch.Tensor],
-        hyp: torch.Tensor,
-        sizes: Sequence[int],
-        alpha: Sequence[int],
-        all_sizes: Sequence[int],
-        hierarchy: HierarchyPolicy,
-    ) -> Costs:
+    def combine(self, chunk: WindowChunk, hierarchy: HierarchyPolicy) -> Costs:
         """Final start and confidence of a chunk of k windows from the C' scales available.
 
         Args:
-            rows: per available scale (k, R - S_s + 1) window costs (z-scored when
-                :attr:`normalise_windows`), smallest scale first.
-            hyp: (C', k) long each available scale's unrestricted best start.
-            sizes: the C' available window lengths S, smallest first.
-            alpha: their anchor offsets inside the window.
-            all_sizes: the C window lengths of the whole hierarchy.
+            chunk: the windows' costs and hypotheses at every available scale.
             hierarchy: the partial-hierarchy policy (for confidence rescaling).
 
         Returns:
             start: (k,) long final reference start (-1 where none).
             cost: (k,) its confidence as a cost (+inf where none).
         """
-        if len(sizes) == 1:  # Algorithm 1
-            best, arg = rows[0].min(dim=1)
+        if len(chunk.sizes) == 1:  # Algorithm 1
+            best, arg = chunk.rows[0].min(dim=1)
             return arg, best
-        return self.verify(rows, hyp, sizes, alpha, all_sizes, hierarchy)
+        return self.verify(chunk, hierarchy)
 
-    def verify(
-        self,
-        rows: list[torch.Tensor],
-        hyp: torch.Tensor,
-        sizes: Sequence[int],
-        alpha: Sequence[int],
-        all_sizes: Sequence[int],
-        hierarchy: HierarchyPolicy,
-    ) -> Costs:
+    def verify(self, chunk: WindowChunk, hierarchy: HierarchyPolicy) -> Costs:
         """As :meth:`combine`, with at least one coarser scale available."""
         raise NotImplementedError
 
@@ -129,9 +129,9 @@ class PaperRule(CombinationRule):
     def __init__(self, *, fine_margin: int = 0) -> None:
         super().__init__(fine_margin=fine_margin)
 
-    def verify(self, rows, hyp, sizes, alpha, all_sizes, hierarchy) -> Costs:
-        fine_cost = rows[0]
-        in_range = self.candidate_ranges(fine_cost.shape[1], hyp, sizes)
+    def verify(self, chunk: WindowChunk, hierarchy: HierarchyPolicy) -> Costs:
+        fine_cost = chunk.rows[0]
+        in_range = self.candidate_ranges(fine_cost.shape[1], chunk.hyp, chunk.sizes)
         masked = torch.where(in_range, fine_cost[None], torch.full_like(fine_cost[None], float("inf")))
         cand_cost, cand_start = masked.min(dim=2)  # [C, k]
         best_c = cand_cost.argmin(dim=0)  # lowest fine cost; ties -> finer coarse scale
@@ -153,10 +153,11 @@ class CoherenceRule(CombinationRule):
 
     name = "coherence"
 
-    def verify(self, rows, hyp, sizes, alpha, all_sizes, hierarchy) -> Costs:
+    def verify(self, chunk: WindowChunk, hierarchy: HierarchyPolicy) -> Costs:
+        hyp, sizes = chunk.hyp, chunk.sizes
         p = hyp[0]
         ok = overlaps(p, sizes[0], hyp[1:], sizes[1:], self.fine_margin).all(0)
-        best = rows[0].gather(1, p[:, None]).squeeze(1)
+        best = chunk.rows[0].gather(1, p[:, None]).squeeze(1)
         return torch.where(ok, p, -1), torch.where(ok, best, torch.full_like(best, float("inf")))
 
 
@@ -198,29 +199,27 @@ class FusedRule(CombinationRule):
         total = sum(w)
         return [v / total for v in w]
 
-    def combine(self, rows, hyp, sizes, alpha, all_sizes, hierarchy) -> Costs:
-        if len(sizes) == 1:  # Algorithm 1 on z-scored costs
-            best, arg = rows[0].min(dim=1)
-            return arg, self.calibrate(best, arg, hyp, sizes, all_sizes, [1.0], hierarchy)
-        return self.verify(rows, hyp, sizes, alpha, all_sizes, hierarchy)
+    def combine(self, chunk: WindowChunk, hierarchy: HierarchyPolicy) -> Costs:
+        if len(chunk.sizes) == 1:  # Algorithm 1 on z-scored costs
+            best, arg = chunk.rows[0].min(dim=1)
+            return arg, self.calibrate(best, arg, chunk, [1.0], hierarchy)
+        return self.verify(chunk, hierarchy)
 
-    def verify(self, rows, hyp, sizes, alpha, all_sizes, hierarchy) -> Costs:
-        weights = self.weights(sizes)
-        fused = fused_scores(rows, alpha, weights)  # [k, P1]
+    def verify(self, chunk: WindowChunk, hierarchy: HierarchyPolicy) -> Costs:
+        weights = self.weights(chunk.sizes)
+        fused = fused_scores(chunk.rows, chunk.alpha, weights)  # [k, P1]
         if self.restrict:
-            in_range = self.candidate_ranges(fused.shape[1], hyp, sizes)
+            in_range = self.candidate_ranges(fused.shape[1], chunk.hyp, chunk.sizes)
             fused = torch.where(in_range.any(0), fused, torch.full_like(fused, float("inf")))
         best, arg = fused.min(dim=1)
-        best = self.calibrate(best, arg, hyp, sizes, all_sizes, weights, hierarchy)
+        best = self.calibrate(best, arg, chunk, weights, hierarchy)
         return torch.where(torch.isfinite(best), arg, -1), best
 
     def calibrate(
         self,
         best: torch.Tensor,
         arg: torch.Tensor,
-        hyp: torch.Tensor,
-        sizes: Sequence[int],
-        all_sizes: Sequence[int],
+        chunk: WindowChunk,
         weights: Sequence[float],
         hierarchy: HierarchyPolicy,
     ) -> torch.Tensor:
@@ -228,15 +227,14 @@ class FusedRule(CombinationRule):
 
         Args:
             best: (k,) fused scores of the answers. arg: (k,) long their fine starts.
-            hyp: (C', k) long the available scales' own best starts.
-            sizes: the C' available sizes. all_sizes: the C sizes of the hierarchy.
+            chunk: the windows (their scales' own best starts and sizes).
             weights: the available scales' weights, summing to 1.
             hierarchy: the partial-hierarchy policy.
 
         Returns:
             (k,) confidences as costs.
         """
-        factor = hierarchy.factor(weights, self.raw_weights(all_sizes))
+        factor = hierarchy.factor(weights, self.raw_weights(chunk.all_sizes))
         return best if factor is None else best * factor
 
     def finalise(self, cost, n_scales, hierarchy) -> torch.Tensor:
@@ -254,11 +252,12 @@ class AgreementFusedRule(FusedRule):
     ``fine_margin``; absent scales (partial hierarchies) do not agree.
     """
 
-    def calibrate(self, best, arg, hyp, sizes, all_sizes, weights, hierarchy) -> torch.Tensor:
-        best = super().calibrate(best, arg, hyp, sizes, all_sizes, weights, hierarchy)
-        if len(all_sizes) > 1:
-            agree = overlaps(arg, sizes[0], hyp[1:], sizes[1:], self.fine_margin).sum(0)  # (k,)
-            best = best * (agree.to(best.dtype) / (len(all_sizes) - 1))
+    def calibrate(self, best, arg, chunk, weights, hierarchy) -> torch.Tensor:
+        best = super().calibrate(best, arg, chunk, weights, hierarchy)
+        if len(chunk.all_sizes) > 1:
+            sizes = chunk.sizes
+            agree = overlaps(arg, sizes[0], chunk.hyp[1:], sizes[1:], self.fine_margin).sum(0)  # (k,)
+            best = best * (agree.to(best.dtype) / (len(chunk.all_sizes) - 1))
         return best
 
 

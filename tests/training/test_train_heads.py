@@ -147,7 +147,7 @@ def test_candidate_training_follows_the_dense_objective(problem, tmp_path):
 
 
 def test_adaptive_refresh_interval_follows_the_dense_objective(problem, tmp_path):
-    # With refresh_tolerance 0 the interval doubles after every search whose replaced set
+    # With a refresh tolerance of 0 the interval doubles after every search whose replaced set
     # missed no active term; here no set goes stale, so the heads equal the dense ones.
     x, tilings = problem
     import csv
