@@ -7,12 +7,12 @@
 import hydra
 from omegaconf import DictConfig
 
-import mspr_torch.run as run
+import mspr_torch.pipeline as pipeline
 
 
 @hydra.main(version_base="1.3", config_path="conf", config_name="train")
 def main(cfg: DictConfig) -> float:
-    return run.train(cfg)
+    return pipeline.train(cfg)
 
 
 if __name__ == "__main__":

@@ -28,7 +28,7 @@ sys.path.insert(0, str(ROOT))
 
 from hydra import compose, initialize_config_dir  # noqa: E402
 
-import mspr_torch.run as run  # noqa: E402
+import mspr_torch.pipeline as pipeline  # noqa: E402
 from mspr_torch.files import atomic_open  # noqa: E402
 
 PAIRS = {
@@ -52,7 +52,7 @@ README_END = "<!-- results:end -->"
 def run_one(overrides: list[str], out: Path) -> dict:
     with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
         cfg = compose(config_name="train", overrides=[*overrides, f"paths.output_dir={out}"])
-    run.train(cfg)
+    pipeline.train(cfg)
     return json.loads((out / "metrics.json").read_text())
 
 

@@ -1,6 +1,6 @@
 """Parameter study of Chen et al. (2016, §5.2): number of scales x ratio between scales.
 
-Runs the full pipeline (``mspr_torch.run.train``) once per setting and seed, in this
+Runs the full pipeline (``mspr_torch.pipeline.train``) once per setting and seed, in this
 process (features are cached on disk, so only the heads and the matching are redone),
 then aggregates the runs into ``study.csv``, ``study.md``, ``study_r100p.png`` and
 ``study_auc.png`` with bootstrap intervals over query frames and a paired test of every
@@ -40,7 +40,7 @@ from omegaconf import DictConfig
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-import mspr_torch.run as run  # noqa: E402
+import mspr_torch.pipeline as pipeline  # noqa: E402
 from mspr_torch.files import atomic_open  # noqa: E402
 from mspr_torch.studies import (  # noqa: E402
     QueryOutcomes,
@@ -186,7 +186,7 @@ def run_setting(
     t0 = time.perf_counter()
     skipped = None
     try:
-        run.train(cfg)
+        pipeline.train(cfg)
     except ValueError as err:  # build_tilings: "scale S frames is longer than the reference route"
         if "longer than" not in str(err):
             raise

@@ -21,15 +21,20 @@ from __future__ import annotations
 import torch
 
 
+def check_frames(name: str, x: torch.Tensor) -> None:
+    """ValueError unless ``x`` is a floating-point (..., N, E) tensor of N frames."""
+    if not isinstance(x, torch.Tensor) or x.ndim < 2:
+        got = tuple(x.shape) if isinstance(x, torch.Tensor) else type(x).__name__
+        raise ValueError(f"{name} must be a (..., N, E) tensor, got {got}")
+    if not x.is_floating_point():
+        raise ValueError(f"{name} must be floating point, got {x.dtype}")
+
+
 def _check_pair(query: torch.Tensor, ref: torch.Tensor) -> None:
     """ValueError unless query (..., Q, E) and ref (..., R, E) are floating point and share
     leading dims, E, dtype and device."""
-    for name, x in (("query", query), ("ref", ref)):
-        if not isinstance(x, torch.Tensor) or x.ndim < 2:
-            got = tuple(x.shape) if isinstance(x, torch.Tensor) else type(x).__name__
-            raise ValueError(f"{name} must be a (..., N, E) tensor, got {got}")
-        if not x.is_floating_point():
-            raise ValueError(f"{name} must be floating point, got {x.dtype}")
+    check_frames("query", query)
+    check_frames("ref", ref)
     q, r = query, ref
     if (q.shape[:-2], q.shape[-1]) != (r.shape[:-2], r.shape[-1]):
         raise ValueError(f"query (..., Q, E) and ref (..., R, E) must share leading dims and E, "

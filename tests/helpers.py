@@ -7,7 +7,7 @@ from pathlib import Path
 from hydra import compose, initialize_config_dir
 from omegaconf import DictConfig
 
-import mspr_torch.run  # noqa: F401  (registers the config resolvers)
+import mspr_torch.pipeline  # noqa: F401  (registers the config resolvers)
 from mspr_torch.paths import PROJECT_ROOT
 
 CONF_DIR = PROJECT_ROOT / "conf"

@@ -8,7 +8,8 @@ import pytest
 import torch
 from hydra.utils import instantiate
 
-import mspr_torch.run as run
+import mspr_torch.pipeline as pipeline
+from mspr_torch.pipeline.checkpoints import merge_saved_config, pca_from_state
 from mspr_torch.data.synthetic import load_synthetic
 from mspr_torch.data.writers import save_as_folders
 from mspr_torch.scales import build_tilings
@@ -39,10 +40,10 @@ def test_finetuned_heads_beat_the_unchanged_checkpoint_on_a_new_route(tmp_path):
         f"dataset.query_positions={new.query_positions}", "dataset.tolerance_m=3.0",
     ]
     cache = [f"paths.cache_dir={tmp_path / 'cache'}"]
-    run.train(compose_config("train", [*SETTINGS, "dataset.n_frames=300", *cache], tmp_path / "old"))
-    run.evaluate(compose_config("eval", [f"checkpoint={tmp_path / 'old'}", *new_route, *cache,
+    pipeline.train(compose_config("train", [*SETTINGS, "dataset.n_frames=300", *cache], tmp_path / "old"))
+    pipeline.evaluate(compose_config("eval", [f"checkpoint={tmp_path / 'old'}", *new_route, *cache,
                                          "eval.plots=false", "~baselines"], tmp_path / "old_on_new"))
-    run.train(compose_config("train", [*SETTINGS, *new_route, *cache,
+    pipeline.train(compose_config("train", [*SETTINGS, *new_route, *cache,
                                        f"init_from={tmp_path / 'old'}"], tmp_path / "tuned"))
 
     old = load_head_checkpoint(tmp_path / "old" / "heads.ckpt")
@@ -51,7 +52,7 @@ def test_finetuned_heads_beat_the_unchanged_checkpoint_on_a_new_route(tmp_path):
     assert torch.equal(old.extra_state["pca"]["components"], tuned.extra_state["pca"]["components"])
     cfg = compose_config("train", [*SETTINGS, *new_route, *cache], tmp_path / "features")
     pair = instantiate(cfg.dataset)
-    feats = run.compute_features(cfg, pair, torch.device("cpu"), pca=run._pca_from_state(old.extra_state["pca"]))
+    feats = pipeline.compute_features(cfg, pair, torch.device("cpu"), pca=pca_from_state(old.extra_state["pca"]))
     tilings = build_tilings(old.bank.scales, n_frames=len(pair.reference))
     acc_old = _held_out_accuracy(old.bank, feats.reference, tilings)
     acc_tuned = _held_out_accuracy(tuned.bank, feats.reference, tilings)

@@ -2,7 +2,7 @@
 
 The data flow is data -> features -> heads -> matching -> verification -> methods ->
 eval/report (``docs/architecture.md``); each package may import only from its own
-package and from lower layers. Only ``training/`` and ``run.py`` know Lightning or
+package and from lower layers. Only ``training/`` and ``pipeline/`` know Lightning or
 Hydra, so everything else can be used from a notebook.
 """
 
@@ -31,10 +31,10 @@ LAYERS: list[set[str]] = [
     {"methods"},
     {"eval"},
     {"report", "studies"},
-    {"run"},
+    {"pipeline"},
 ]
 FRAMEWORK_MODULES = ("lightning", "pytorch_lightning", "hydra", "omegaconf")
-FRAMEWORK_UNITS = {"training", "run"}
+FRAMEWORK_UNITS = {"training", "pipeline"}
 
 
 def unit_of(module: str) -> str:

@@ -9,7 +9,8 @@ import sys
 
 import pytest
 
-import mspr_torch.run as run
+import mspr_torch.pipeline as pipeline
+from mspr_torch.pipeline.checkpoints import merge_saved_config, pca_from_state
 from mspr_torch.paths import PROJECT_ROOT
 from tests.helpers import FAST, compose_config
 
@@ -72,9 +73,9 @@ def test_eval_refuses_other_scale_set(tmp_path):
     saved = compose_config("train", [], tmp_path)
     asked = compose_config("eval", ["checkpoint=unused", "scales=paper"], tmp_path)
     with pytest.raises(ValueError, match=r"scales=\[6, 12, 24, 48, 96\] frames.*scales="):
-        run._merge_saved(asked, saved, tmp_path / "heads.ckpt", overridden={"scales"})
+        merge_saved_config(asked, saved, tmp_path / "heads.ckpt", overridden={"scales"})
     # Without an explicit override the checkpoint's scales are used.
-    merged = run._merge_saved(asked, saved, tmp_path / "heads.ckpt", overridden=set())
+    merged = merge_saved_config(asked, saved, tmp_path / "heads.ckpt", overridden=set())
     assert merged.scales == saved.scales
 
 
@@ -92,7 +93,7 @@ def test_gardens_point_end_to_end(gardens_point_dir, tmp_path):
     cfg = compose_config("train", [*FAST, "features=pixels", "dataset=gardens_point", "dataset.reference=day_left",
                                    "dataset.query=day_right", "eval.plots=false",
                                    f"paths.cache_dir={tmp_path / 'cache'}"], tmp_path)
-    run.train(cfg)
+    pipeline.train(cfg)
     m = _metrics(tmp_path)["methods"]
     # Measured with these fast settings (pixels 48x64, PCA 32, 4 epochs): multi_scale
     # R@100P 0.795 / AUC 0.925, best single window (S=24) 0.415 / 0.805, smallest

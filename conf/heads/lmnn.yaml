@@ -1,6 +1,6 @@
 # How the LMNN Mahalanobis heads are trained (one per (scale, offset) tiling, all
 # together): instantiate(cfg.heads) builds one mspr_torch.training.HeadTraining, which
-# run.train passes to mspr_torch.training.train_heads. A key HeadTraining (or a nested
+# mspr_torch.pipeline.train passes to mspr_torch.training.train_heads. A key HeadTraining (or a nested
 # object) does not take fails when it is built; keys left out take its defaults.
 _target_: mspr_torch.training.HeadTraining
 out_dim: null          # null: square L (E = P); an int E < P: low-rank heads

@@ -1,6 +1,6 @@
 # The pipeline's keyword arguments of lightning.Trainer, passed to
 # mspr_torch.training.train_heads (callbacks, loggers and default_root_dir are added
-# there; run.trainer_kwargs sets accelerator and devices from `device`). This file is
+# there; mspr_torch.pipeline.stages.trainer_kwargs sets accelerator and devices from `device`). This file is
 # their one source: train_heads without them uses Lightning's own defaults plus
 # mspr_torch.training.train.TRAINER_BASE (devices 1, deterministic).
 accelerator: auto      # auto | cpu | gpu

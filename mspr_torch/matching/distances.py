@@ -28,6 +28,7 @@ import torch.nn.functional as F
 from mspr_torch.distances import (  # noqa: F401
     augment_query,
     augment_ref,
+    check_frames,
     pairwise_sq_dist,
     sq_dist_from_augmented,
 )
@@ -40,30 +41,6 @@ class CenteredPair(NamedTuple):
     ref: torch.Tensor
 
 
-def _check_emb(name: str, x: torch.Tensor) -> None:
-    if not isinstance(x, torch.Tensor) or x.ndim < 2:
-        got = tuple(x.shape) if isinstance(x, torch.Tensor) else type(x).__name__
-        raise ValueError(f"{name} must be a (..., N, E) tensor, got {got}")
-    if not x.is_floating_point():
-        raise ValueError(f"{name} must be floating point, got {x.dtype}")
-
-
-def check_pair(query: torch.Tensor, ref: torch.Tensor) -> None:
-    """ValueError unless query (..., Q, E) and ref (..., R, E) share leading dims, E, dtype, device."""
-    _check_emb("query", query)
-    _check_emb("ref", ref)
-    if query.shape[:-2] != ref.shape[:-2] or query.shape[-1] != ref.shape[-1]:
-        raise ValueError(
-            f"query (..., Q, E) and ref (..., R, E) must share leading dims and E, got "
-            f"query {tuple(query.shape)} and ref {tuple(ref.shape)}"
-        )
-    if ref.dtype != query.dtype or ref.device != query.device:
-        raise ValueError(
-            f"query and ref must share dtype and device, got {query.dtype}/{query.device} "
-            f"and {ref.dtype}/{ref.device}"
-        )
-
-
 def center_per_traverse(query: torch.Tensor, ref: torch.Tensor) -> CenteredPair:
     """Subtract each traverse's own mean feature (a feature-level normalisation).
 
@@ -73,8 +50,8 @@ def center_per_traverse(query: torch.Tensor, ref: torch.Tensor) -> CenteredPair:
     Returns:
         CenteredPair(query (..., Q, D), ref (..., R, D)).
     """
-    _check_emb("query", query)
-    _check_emb("ref", ref)
+    check_frames("query", query)
+    check_frames("ref", ref)
     return CenteredPair(query - query.mean(-2, keepdim=True), ref - ref.mean(-2, keepdim=True))
 
 

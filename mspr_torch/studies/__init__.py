@@ -2,7 +2,7 @@
 
 Chen, Jacobson, Milford et al. (2016, §5.2) vary the number of scales (1 to 6) and the
 ratio between successive scales (2^(1/4) to 2^(5/4)) and compare each setting with a
-single scale. A setting is one run of the pipeline (``mspr_torch.run.train``); this
+single scale. A setting is one run of the pipeline (``mspr_torch.pipeline.train``); this
 package turns the per-query rows of the runs (``matches.csv``) into point estimates,
 percentile bootstrap intervals and paired tests. It is pure numpy/torch (no Hydra; no
 matplotlib until a figure is drawn). The driver is ``experiments/param_study.py`` and

@@ -65,4 +65,6 @@ class RefreshSchedule:
         if self.tolerance is None or found.n_missed_previous is None:
             return interval
         stale = found.n_missed_previous / max(1, found.n_active)
-        return min(max(1, self.max_every), 2 * interval) if stale <= self.tolerance else max(1, interval // 2)
+        if stale <= self.tolerance:
+            return min(max(1, self.max_every), 2 * interval)
+        return max(1, interval // 2)

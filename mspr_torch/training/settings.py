@@ -64,11 +64,11 @@ class HeadTraining:
         if not isinstance(self.refresh, RefreshSchedule):
             raise ValueError(f"refresh must be a RefreshSchedule, got {type(self.refresh).__name__}")
         if not callable(self.optimizer):
-            raise ValueError(f"optimizer must be a callable params -> Optimizer, got {self.optimizer!r}")
+            raise ValueError(f"optimizer must be callable (params -> Optimizer), got {self.optimizer!r}")
         if self.batch_size is not None and self.batch_size < 1:
             raise ValueError(f"batch_size must be >= 1 or None, got {self.batch_size}")
         if self.val_every < 2:
-            raise ValueError(f"val_every must be >= 2 (hold out 1 frame in val_every), got {self.val_every}")
+            raise ValueError(f"val_every must be >= 2 (1 frame in val_every held out), got {self.val_every}")
         if self.val_knn_k < 1:
             raise ValueError(f"val_knn_k must be >= 1, got {self.val_knn_k}")
         if self.patience < 0:

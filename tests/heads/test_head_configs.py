@@ -47,7 +47,8 @@ def test_heads_config_builds_the_training_settings():
     settings = instantiate(_heads_config())
     assert isinstance(settings, HeadTraining)
     assert settings.out_dim is None and settings.batch_size == 256
-    assert (settings.val_every, settings.val_knn_k, settings.patience, settings.min_delta) == (5, 1, 5, 0.0)
+    held_out = (settings.val_every, settings.val_knn_k, settings.patience, settings.min_delta)
+    assert held_out == (5, 1, 5, 0.0)
     loss = settings.loss
     assert isinstance(loss, LMNNLoss)
     assert (loss.k_targets, loss.margin, loss.push_weight) == (3, 1.0, 0.5)

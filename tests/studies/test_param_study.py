@@ -55,7 +55,7 @@ def test_driver_quick_mode_end_to_end_and_reuses_finished_runs(tmp_path, monkeyp
     def no_training(cfg):
         raise AssertionError("a finished run was trained again")
 
-    monkeypatch.setattr(driver.run, "train", no_training)
+    monkeypatch.setattr(driver.pipeline, "train", no_training)
     again = driver.main(argv + ["--no-plots"])
     with open(again / "study.csv", newline="") as f:
         assert list(csv.DictReader(f)) == table

@@ -15,8 +15,9 @@ QUIET = {"enable_progress_bar": False, "enable_model_summary": False, "accelerat
 
 
 def found(n_active, n_missed_previous):
-    return ImpostorCandidates(index=torch.zeros(1, 1, dtype=torch.long), n_active=n_active, n_missed=0,
-                              n_missed_previous=n_missed_previous, n_overflow=0)
+    """A search result with these counts (the schedule reads nothing else)."""
+    return ImpostorCandidates(index=torch.zeros(1, 1, dtype=torch.long), n_active=n_active,
+                              n_missed=0, n_missed_previous=n_missed_previous, n_overflow=0)
 
 
 def test_arguments_are_checked():
@@ -48,24 +49,29 @@ def test_interval_adapts_to_the_measured_staleness():
     assert s.next_interval(2, found(0, 0)) == 4  # no active term: nothing missed
 
 
+def _searches(out):
+    """(epoch, interval) of each search logged by the latest run in ``out``."""
+    latest = max((out / "logs").iterdir(), key=lambda d: int(d.name.split("_")[1]))
+    with open(latest / "metrics.csv") as f:
+        return [(int(r["epoch"]), float(r["train/refresh_every"])) for r in csv.DictReader(f)
+                if r.get("train/refresh_every")]
+
+
 def test_resumed_run_keeps_the_adapted_interval(tmp_path):
     g = torch.Generator().manual_seed(0)
-    x = torch.cumsum(0.3 * torch.randn(150, 8, generator=g), 0) + 0.5 * torch.randn(150, 8, generator=g)
+    walk = torch.cumsum(0.3 * torch.randn(150, 8, generator=g), 0)
+    x = walk + 0.5 * torch.randn(150, 8, generator=g)
     tilings = build_tilings([Scale(6, 2), Scale(12, 2)], n_frames=150)
-    settings = HeadTraining(loss=LMNNLoss(max_candidates=64), refresh=RefreshSchedule(every=1, tolerance=0.0),
-                            batch_size=40, patience=100)
+    settings = HeadTraining(loss=LMNNLoss(max_candidates=64),
+                            refresh=RefreshSchedule(every=1, tolerance=0.0), batch_size=40, patience=100)
 
     def run(out, epochs):
         train_heads(x, tilings, settings, output_dir=out, seed=2, trainer={**QUIET, "max_epochs": epochs})
-        with open(out / "logs" / f"version_{len(list((out / 'logs').iterdir())) - 1}" / "metrics.csv") as f:
-            return [(int(r["epoch"]), float(r["train/refresh_every"])) for r in csv.DictReader(f)
-                    if r.get("train/refresh_every")]
+        return _searches(out), load_head_checkpoint(out / "checkpoints" / "last.ckpt").bank.L
 
-    first = run(tmp_path / "a", 2)  # "killed" after 2 epochs ...
-    later = run(tmp_path / "a", 7)  # ... and resumed
-    straight = run(tmp_path / "b", 7)
-    assert straight[0] == (0, 1.0) and len(straight) >= 3
+    first, _ = run(tmp_path / "a", 2)  # "killed" after 2 epochs ...
+    later, resumed = run(tmp_path / "a", 7)  # ... and resumed
+    straight, uninterrupted = run(tmp_path / "b", 7)
+    assert straight[:3] == [(0, 1.0), (1, 2.0), (3, 4.0)]  # the interval did adapt
     assert first + later == straight  # the same searches, at the same epochs, with the same intervals
-    torch.testing.assert_close(load_head_checkpoint(tmp_path / "a" / "checkpoints" / "last.ckpt").bank.L,
-                               load_head_checkpoint(tmp_path / "b" / "checkpoints" / "last.ckpt").bank.L,
-                               rtol=1e-6, atol=1e-6)
+    torch.testing.assert_close(resumed, uninterrupted, rtol=1e-6, atol=1e-6)

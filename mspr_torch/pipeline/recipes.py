@@ -1,0 +1,110 @@
+"""The recipes behind ``train.py`` and ``eval.py``; no maths here.
+
+load route pair -> extract (cached) features -> fit PCA on the reference -> build
+tilings and train the heads -> match the query traverse with every method -> evaluate
+every method -> export metrics, curves, plots, checkpoint.
+"""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import torch
+from hydra.utils import instantiate
+from omegaconf import DictConfig, OmegaConf
+
+from mspr_torch.data.route import RoutePair
+from mspr_torch.pipeline.checkpoints import (
+    checkpoint_file,
+    merge_saved_config,
+    pca_from_state,
+    publish_checkpoint,
+)
+from mspr_torch.pipeline.stages import (
+    compare_methods,
+    compute_features,
+    objective,
+    resolve_device,
+    run_info,
+    tilings_for,
+    trainer_kwargs,
+)
+from mspr_torch.report import export_run
+from mspr_torch.training import load_head_checkpoint, train_heads
+
+log = logging.getLogger(__name__)
+
+
+def train(cfg: DictConfig) -> float:
+    """Train heads on the reference traverse, evaluate every method, export the run.
+
+    Returns:
+        The multi-scale method's recall at 100 % precision (the sweep objective).
+    """
+    out = Path(cfg.paths.output_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    device = resolve_device(cfg.device)
+    torch.manual_seed(int(cfg.seed))
+    pair: RoutePair = instantiate(cfg.dataset)
+    log.info("loaded %s: %d reference, %d query frames", pair.name, len(pair.reference), len(pair.query))
+
+    init = None
+    if cfg.get("init_from"):
+        init = load_head_checkpoint(checkpoint_file(cfg.init_from), map_location="cpu")
+        log.info("fine-tuning from %s", cfg.init_from)
+    init_pca = None if init is None or cfg.get("refit_pca") else pca_from_state(init.extra_state["pca"])
+    feats = compute_features(cfg, pair, device, pca=init_pca)
+    if init is not None and init.bank.in_dim != feats.pca.out_dim:
+        raise ValueError(
+            f"init_from heads take {init.bank.in_dim}-d features but the refitted PCA gives "
+            f"{feats.pca.out_dim}-d; set features.pca.n_components={init.bank.in_dim}"
+        )
+
+    scales = instantiate(cfg.scales.scales)
+    tilings = tilings_for(cfg, scales, pair)
+    heads_cfg = cfg.heads
+    bank = train_heads(
+        feats.reference.to(device),
+        tilings,
+        instantiate(heads_cfg),
+        output_dir=out / "heads",
+        trainer=trainer_kwargs(cfg, device),
+        seed=int(cfg.seed),
+        init_state=None if init is None else init.bank,
+        extra_state={
+            "pca": {k: v.cpu() for k, v in feats.pca.state_dict().items()},
+            "config": OmegaConf.to_container(cfg, resolve=False),
+            "backbone_dim": feats.backbone_dim,
+        },
+    )
+    publish_checkpoint(out)
+    scored = compare_methods(cfg, pair, feats, bank, device)
+    export_run(instantiate(cfg.eval), out, pair, scored, run_info(cfg))
+    return objective(cfg, scored)
+
+
+def evaluate(cfg: DictConfig) -> float:
+    """Evaluate a saved run on ``cfg.dataset`` without training.
+
+    Features, scales and heads come from the checkpoint; overriding ``features`` or
+    ``scales`` on the command line with different ones fails with both named.
+    """
+    ckpt_path = checkpoint_file(cfg.checkpoint)
+    ckpt = load_head_checkpoint(ckpt_path, map_location="cpu")
+    saved = OmegaConf.create(ckpt.extra_state["config"])
+    cfg = merge_saved_config(cfg, saved, ckpt_path)
+    out = Path(cfg.paths.output_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    device = resolve_device(cfg.device)
+    torch.manual_seed(int(cfg.seed))
+    pair: RoutePair = instantiate(cfg.dataset)
+    pca = pca_from_state(ckpt.extra_state["pca"])
+    feats = compute_features(cfg, pair, device, pca=pca)
+    if ckpt.bank.in_dim != feats.pca.out_dim:
+        raise ValueError(
+            f"{ckpt_path}: heads take {ckpt.bank.in_dim}-d features, PCA gives {feats.pca.out_dim}-d"
+        )
+    scored = compare_methods(cfg, pair, feats, ckpt.bank, device)
+    export_run(instantiate(cfg.eval), out, pair, scored, run_info(cfg))
+    return objective(cfg, scored)

@@ -1,0 +1,139 @@
+"""The pipeline's stages: device, features, tilings, the compared methods, run info.
+
+Each stage takes the run config (and the artifacts before it) and returns plain
+objects; :mod:`mspr_torch.pipeline.recipes` chains them.
+"""
+
+from __future__ import annotations
+
+import platform
+from dataclasses import dataclass
+from typing import Any
+
+import torch
+from hydra.utils import instantiate
+from omegaconf import DictConfig, OmegaConf
+
+from mspr_torch.data.route import RoutePair
+from mspr_torch.eval.suite import RunEvaluation, evaluate_run
+from mspr_torch.features.extract import extract_features
+from mspr_torch.features.pca import PCA
+from mspr_torch.heads import HeadBank
+from mspr_torch.methods import build_inputs, run_methods
+from mspr_torch.scales import Tiling, build_tilings
+
+
+def resolve_device(name: str) -> torch.device:
+    """``auto`` -> CUDA when available, else CPU; anything else as given (``cuda:1``)."""
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    device = torch.device(name)
+    if device.type == "cuda" and not torch.cuda.is_available():
+        raise ValueError(f"device={name!r} but CUDA is not available; use device=cpu or auto")
+    return device
+
+
+@dataclass(frozen=True)
+class Features:
+    """PCA features of both traverses.
+
+    Attributes:
+        reference: (R, P) float32. query: (Q, P) float32. pca: the fitted PCA.
+        backbone_dim: D, the backbone's output size.
+    """
+
+    reference: torch.Tensor
+    query: torch.Tensor
+    pca: PCA
+    backbone_dim: int
+
+
+def compute_features(
+    cfg: DictConfig, pair: RoutePair, device: torch.device, pca: PCA | None = None
+) -> Features:
+    """Backbone features of both traverses (cached on disk), then PCA.
+
+    Args:
+        cfg: the run config (``features``, ``paths.cache_dir``).
+        pair: the route pair.
+        device: where the backbone runs.
+        pca: a fitted PCA to reuse (evaluation, fine-tuning); None fits one on the reference.
+    """
+    backbone = instantiate(cfg.features.backbone)
+    cache_dir = cfg.paths.get("cache_dir")
+    kwargs = {"batch_size": int(cfg.features.batch_size), "device": device, "cache_dir": cache_dir}
+    ref_raw = extract_features(pair.reference, backbone, **kwargs)
+    qry_raw = extract_features(pair.query, backbone, **kwargs)
+    if pca is None:
+        pca = instantiate(cfg.features.pca).fit(ref_raw.double())
+    elif pca.in_dim != backbone.out_dim:
+        raise ValueError(
+            f"the checkpoint's PCA expects {pca.in_dim}-d backbone features but "
+            f"features={cfg.features.name} gives {backbone.out_dim}-d features; use the "
+            f"checkpoint's backbone or set refit_pca=true"
+        )
+    pca = pca.float()
+    return Features(pca(ref_raw.float()), pca(qry_raw.float()), pca, backbone.out_dim)
+
+
+def trainer_kwargs(cfg: DictConfig, device: torch.device) -> dict[str, Any]:
+    """Lightning Trainer arguments from ``cfg.trainer``, with the accelerator following ``device``."""
+    kw = OmegaConf.to_container(cfg.trainer, resolve=True)
+    kw["accelerator"] = "gpu" if device.type == "cuda" else "cpu"
+    if device.type == "cuda":
+        kw["devices"] = [device.index or 0]
+    return kw
+
+
+def tilings_for(cfg: DictConfig, scales, pair: RoutePair) -> list[Tiling]:
+    """The reference traverse's tilings of ``scales``, in frames or metres (``cfg.scales.unit``)."""
+    if cfg.scales.unit == "metres":
+        dist = pair.reference.distance_along_m()
+        if dist is None:
+            raise ValueError(
+                f"scales.unit=metres needs positions or odometry on the reference traverse "
+                f"{pair.reference.name!r}; use scales.unit=frames"
+            )
+        return build_tilings(scales, distance_m=dist)
+    return build_tilings(scales, n_frames=len(pair.reference))
+
+
+def compare_methods(
+    cfg: DictConfig, pair: RoutePair, feats: Features, bank: HeadBank, device: torch.device
+) -> RunEvaluation:
+    """Run every method of ``cfg.methods`` on the same inputs and score each.
+
+    Args:
+        cfg: the run config (``methods``, ``matching``, ``pipeline``, ``scales.unit``).
+        pair: the route pair. feats: PCA features of both traverses.
+        bank: the trained heads. device: where matching runs.
+    """
+    inputs = build_inputs(
+        pair, feats.reference, feats.query, bank, instantiate(cfg.matching), device,
+        center_traverses=bool(cfg.pipeline.center_per_traverse),
+        resample_step_m=cfg.pipeline.resample_step_m,
+        scale_unit=cfg.scales.unit,
+    )
+    methods = {name: instantiate(node) for name, node in cfg.methods.items()}
+    return evaluate_run(run_methods(methods, inputs), pair)
+
+
+def run_info(cfg: DictConfig) -> dict[str, Any]:
+    """The ``run`` block of ``metrics.json``: what produced the figures."""
+    scales = OmegaConf.to_container(cfg.scales, resolve=True)
+    return {
+        "features": cfg.features.name,
+        "scales": scales.get("scales", {}).get("records"),
+        "scale_unit": scales.get("unit"),
+        "seed": int(cfg.seed),
+        "device": str(cfg.device),
+        "torch": torch.__version__,
+        "python": platform.python_version(),
+    }
+
+
+def objective(cfg: DictConfig, scored: RunEvaluation) -> float:
+    """The sweep objective: recall at 100 % precision of method ``cfg.objective``."""
+    if cfg.objective not in scored.methods:
+        raise ValueError(f"objective={cfg.objective!r} is not a result of this run; results: {list(scored.methods)}")
+    return float(scored.methods[cfg.objective].metrics.recall_at_100p)
