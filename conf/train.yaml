@@ -27,6 +27,16 @@ pipeline:
   # both carry odometry/positions: auto (median reference step), metres, or null (off).
   resample_step_m: auto
 
+# Speed hypotheses of every sequence method (multi-scale and single-scale) when the
+# query's speed relative to the reference is unknown: the query is matched under each
+# constant speed, all scales alike, and each frame keeps the most confident one.
+speed_search:
+  _target_: mspr_torch.matching.SpeedSearch
+  min_speed: 0.5      # reference frames per query frame
+  max_speed: 2.0
+  count: 9            # geometric grid (ratio 2^(1/4) here); 1.0 is always included
+  when: auto          # auto: only when frames are matched as they are (no distance) | always | never
+
 # Method whose recall at 100 % precision train.py returns (the objective of sweeps).
 objective: multi_scale
 

@@ -17,11 +17,15 @@ class Match:
         cost: (Q,) float, confidence as a cost (lower = more confident); +inf where no answer.
         ranked: optional (Q, K) long, the K best reference frames in order (for recall@K);
             -1 padded.
+        speed: optional (Q,) float64, the speed each answer was matched at: reference
+            frames per query frame (1 = equal speed), NaN where no answer; None for
+            methods without a notion of speed (single frames).
     """
 
     index: torch.Tensor
     cost: torch.Tensor
     ranked: torch.Tensor | None = None
+    speed: torch.Tensor | None = None
 
     def __post_init__(self) -> None:
         if self.index.ndim != 1 or self.cost.shape != self.index.shape:
@@ -36,6 +40,10 @@ class Match:
                 f"Match: ranked must be (Q, K) with Q={self.index.shape[0]}, "
                 f"got {tuple(self.ranked.shape)}"
             )
+        if self.speed is not None and self.speed.shape != self.index.shape:
+            raise ValueError(
+                f"Match: speed must be (Q,) with Q={self.index.shape[0]}, got {tuple(self.speed.shape)}"
+            )
 
     @property
     def answered(self) -> torch.Tensor:
@@ -44,5 +52,8 @@ class Match:
 
     def cpu(self) -> "Match":
         return Match(
-            self.index.cpu(), self.cost.cpu(), None if self.ranked is None else self.ranked.cpu()
+            self.index.cpu(),
+            self.cost.cpu(),
+            None if self.ranked is None else self.ranked.cpu(),
+            None if self.speed is None else self.speed.cpu(),
         )

@@ -23,6 +23,7 @@ from mspr_torch.eval.export import (
     write_pr_curves_csv,
 )
 from mspr_torch.eval.metrics import threshold_at_100p
+from mspr_torch.eval.speed import ground_truth_speed
 from mspr_torch.eval.suite import RunEvaluation
 
 log = logging.getLogger(__name__)
@@ -134,6 +135,11 @@ def _plots(ev: ExportSettings, plot_dir: Path, pair: RoutePair, scored: RunEvalu
                 coarse_first, final, pair.ground_truth, pick.tolist(),
                 plot_dir / "multi_scale.png", f"Hypotheses per scale, {title}", dpi=ev.dpi,
             )
+    speeds = {k: scored.methods[k].result.match.speed for k in MATCH_PLOTS
+              if k in scored.methods and scored.methods[k].result.match.speed is not None}
+    if speeds:
+        plots.plot_speed(speeds, plot_dir / "speed.png", f"Matched speed, {title}",
+                         true_speed=ground_truth_speed(pair.ground_truth), dpi=ev.dpi)
     err = {k: scored.methods[k].error_curve for k in headline}
     plots.plot_error_recall(err, plot_dir / "error_recall.png", f"Localisation error, {title}",
                             statistic=ev.error_recall_statistic, dpi=ev.dpi)

@@ -13,14 +13,14 @@ SCRIPTS = sorted(p.name for p in (PROJECT_ROOT / "benchmarks").glob("bench_*.py"
 
 def test_every_benchmark_is_covered():
     assert {"bench_accuracy.py", "bench_features.py", "bench_gist.py", "bench_heads.py",
-            "bench_matching.py", "bench_seqslam.py"} <= set(SCRIPTS)
+            "bench_matching.py", "bench_seqslam.py", "bench_speed.py"} <= set(SCRIPTS)
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("script", SCRIPTS)
 def test_benchmark_quick_mode_runs(script, tmp_path):
     args = [sys.executable, f"benchmarks/{script}", "--quick"]
-    if script == "bench_accuracy.py":
+    if script in ("bench_accuracy.py", "bench_speed.py"):
         args += ["--out", str(tmp_path)]
     env = {**os.environ, "MPLBACKEND": "Agg", "MSPR_CACHE_DIR": str(tmp_path / "cache")}
     proc = subprocess.run(args, cwd=PROJECT_ROOT, capture_output=True, text=True, timeout=900, env=env)

@@ -7,6 +7,7 @@ from mspr_torch.data.ground_truth import (
 )
 from mspr_torch.data.images import ImageDecodeError, list_images, load_image
 from mspr_torch.data.route import Route, RoutePair
+from mspr_torch.data.variants import speed_variant, true_speed, with_query_frames
 
 __all__ = [
     "ImageDecodeError",
@@ -17,4 +18,7 @@ __all__ = [
     "load_image",
     "load_vpr_bench_mask",
     "metre_tolerance_mask",
+    "speed_variant",
+    "true_speed",
+    "with_query_frames",
 ]

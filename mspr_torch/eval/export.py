@@ -24,7 +24,7 @@ from mspr_torch.match import Match
 DATASET_KEYS = ("name", "reference", "query", "n_reference", "n_query", "tolerance")
 METHOD_KEYS = ("recall_at_100p", "auc", "ap", "recall_at_1", "n_queries", "n_with_ground_truth")
 PR_CURVE_COLUMNS = ("method", "threshold", "precision", "recall")
-MATCH_COLUMNS = ("method", "query", "reference", "cost", "correct")
+MATCH_COLUMNS = ("method", "query", "reference", "cost", "correct", "speed")
 TABLE_COLUMNS = (
     ("R@100P", "recall_at_100p"),
     ("AUC", "auc"),
@@ -122,9 +122,11 @@ def write_pr_curves_csv(path: str | Path, curves: Mapping[str, PRCurve]) -> Path
 def write_matches_csv(
     path: str | Path, matches: Mapping[str, Match], ground_truth: torch.Tensor
 ) -> Path:
-    """One row per method and query frame: method, query, reference, cost, correct.
+    """One row per method and query frame: method, query, reference, cost, correct, speed.
 
     Unanswered frames have reference -1, cost ``inf`` and correct 0; correct is 0/1.
+    ``speed`` is the speed the answer was matched at (reference frames per query
+    frame), empty for methods without one (single frames) and for unanswered frames.
 
     Args:
         path: destination CSV.
@@ -141,13 +143,16 @@ def write_matches_csv(
         correct = correct_matches(match, ground_truth)  # checks shapes, NaN, indices
         index = match.index.detach().cpu().long()
         cost = torch.where(index >= 0, match.cost.detach().cpu().double(), math.inf)
-        rows[name] = (index.tolist(), cost.tolist(), correct.int().tolist())
+        speed = [""] * len(index)
+        if match.speed is not None:
+            speed = [repr(round(v, 4)) if v == v else "" for v in match.speed.detach().cpu().double().tolist()]
+        rows[name] = (index.tolist(), cost.tolist(), correct.int().tolist(), speed)
     with atomic_open(path, "w") as f:
         writer = csv.writer(f, lineterminator="\n")
         writer.writerow(MATCH_COLUMNS)
-        for name, (index, cost, correct) in rows.items():
-            for q, (r, c, ok) in enumerate(zip(index, cost, correct)):
-                writer.writerow((name, q, r, repr(c), ok))
+        for name, (index, cost, correct, speed) in rows.items():
+            for q, (r, c, ok, v) in enumerate(zip(index, cost, correct, speed)):
+                writer.writerow((name, q, r, repr(c), ok, v))
     return Path(path)
 
 

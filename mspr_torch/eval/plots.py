@@ -359,6 +359,40 @@ def plot_error_recall(
     return _save(fig, path, dpi)
 
 
+def plot_speed(
+    speeds: Mapping[str, torch.Tensor],
+    path: str | Path,
+    title: str = "Speed of the query",
+    *,
+    true_speed: torch.Tensor | None = None,
+    dpi: int = DPI,
+) -> Path:
+    """Each method's matched speed per query frame, beside the true speed when known.
+
+    Args:
+        speeds: per method (Q,) float speeds, reference frames per query frame (NaN
+            where it gave no answer).
+        path: destination PNG.
+        title: figure title.
+        true_speed: optional (Q,) speed from the ground truth (NaN where unknown).
+        dpi: resolution.
+
+    Returns:
+        ``path``.
+    """
+    _check_not_empty(speeds, "speeds")
+    fig, ax = _figure_with_axes((8.0, 3.6))
+    if true_speed is not None:
+        ax.plot(true_speed.double().cpu().numpy(), color="black", lw=2.0, alpha=0.5, label="true (ground truth)")
+    for i, (name, speed) in enumerate(speeds.items()):
+        ax.plot(speed.double().cpu().numpy(), ".", ms=2.5, color=_COLORS[i % len(_COLORS)], label=name)
+    ax.set(xlabel="query frame", ylabel="reference frames per query frame", title=title)
+    ax.set_yscale("log", base=2)
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(loc="best", fontsize=8, markerscale=3)
+    return _save(fig, path, dpi)
+
+
 def _figure(size: tuple[float, float]) -> Figure:
     fig = Figure(figsize=size)
     FigureCanvasAgg(fig)

@@ -16,6 +16,13 @@ from mspr_torch.matching.single_scale import (
     anchor_offset,
     served_frames,
 )
+from mspr_torch.matching.speeds import (
+    SpeedSearch,
+    best_per_frame,
+    common_scale_counts,
+    query_steps,
+    steps_to_frames,
+)
 
 __all__ = [
     "CenteredPair",
@@ -23,15 +30,20 @@ __all__ = [
     "ScaleEmbeddings",
     "ScaleMatch",
     "SequenceMatcher",
+    "SpeedSearch",
     "anchor_offset",
+    "best_per_frame",
+    "common_scale_counts",
     "center_per_traverse",
     "match_to_frames",
     "pairwise_sq_dist",
+    "query_steps",
     "resample_by_distance",
     "sequence_cost",
     "sequence_cost_speeds",
     "served_frames",
     "sliding_zscore",
     "speed_offsets",
+    "steps_to_frames",
     "zscore_rows",
 ]

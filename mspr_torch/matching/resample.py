@@ -95,4 +95,26 @@ def match_to_frames(
     if match.ranked is not None:
         rk = match.ranked[steps]
         ranked = torch.where(rk >= 0, ref_frames[rk.clamp(min=0)], rk)
-    return Match(out, match.cost[steps], ranked)
+    speed = None
+    if match.speed is not None:
+        # steps per frame on each side turn a speed in steps into one in frames
+        q_rate = _steps_per_frame(query).to(dev)
+        r_rate = _steps_per_frame(ref).to(dev)
+        speed = match.speed[steps] * q_rate / r_rate[out.clamp(min=0)].clamp_min(1e-3)
+        speed = torch.where(out >= 0, speed, torch.full_like(speed, float("nan")))
+    return Match(out, match.cost[steps], ranked, speed)
+
+
+def _steps_per_frame(traverse: ResampledTraverse, half_window: int = 5) -> torch.Tensor:
+    """(N,) float64 local number of distance steps per original frame (centred difference).
+
+    Smoothed over ``half_window`` frames on each side, since nearest-step indices move
+    in whole steps.
+    """
+    steps = traverse.step_of_frame.double()
+    n = steps.numel()
+    if n < 2:
+        return torch.ones(n, dtype=torch.float64)
+    i = torch.arange(n)
+    lo, hi = (i - half_window).clamp(min=0), (i + half_window).clamp(max=n - 1)
+    return (steps[hi] - steps[lo]) / (hi - lo).double()

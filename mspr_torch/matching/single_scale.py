@@ -550,4 +550,5 @@ class SequenceMatcher(nn.Module):
                 n_ref,
             ).reshape(n_query, top)
             ranked = torch.where(served[:, None], ranked, -1)
-        return Match(index, frame_cost, ranked)
+        frame_speed = torch.where(index >= 0, speed[k].double(), torch.full_like(speed[k].double(), float("nan")))
+        return Match(index, frame_cost, ranked, frame_speed)

@@ -3,12 +3,15 @@
 When both traverses carry distance (odometry or positions) and a resampling step is
 given, sequence matching runs on frames resampled to uniform distance steps (a query
 driven at another speed then still lies on the diagonal) and answers map back to the
-original frames.
+original frames. Without distance, sequence methods try speed hypotheses
+(:mod:`mspr_torch.matching.speeds`): :meth:`MethodInputs.hypotheses` gives each one's
+per-scale inputs and the map of its answers back to the query frames.
 """
 
 from __future__ import annotations
 
 import logging
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 
 import numpy as np
@@ -21,9 +24,12 @@ from mspr_torch.matching import (
     ResampledTraverse,
     ScaleEmbeddings,
     SequenceMatcher,
+    SpeedSearch,
     center_per_traverse,
     match_to_frames,
+    query_steps,
     resample_by_distance,
+    steps_to_frames,
 )
 
 log = logging.getLogger(__name__)
@@ -44,6 +50,10 @@ class MethodInputs:
         euclidean: the same windows on the PCA features (one identity "head").
         resampled: (query, reference) distance resampling, or None (frames as they are).
         device: where matching runs.
+        speeds: the speed hypotheses sequence methods try, 1.0 first; ``(1.0,)`` when
+            speed search is off.
+        speed_smoothing: frames of the causal mean of costs that picks each frame's
+            speed (:func:`~mspr_torch.matching.best_per_frame`).
     """
 
     pair: RoutePair
@@ -55,6 +65,8 @@ class MethodInputs:
     euclidean: tuple[ScaleEmbeddings, ...]
     resampled: tuple[ResampledTraverse, ResampledTraverse] | None
     device: torch.device
+    speeds: tuple[float, ...] = (1.0,)
+    speed_smoothing: int = 1
 
     @property
     def index_space(self) -> str:
@@ -67,6 +79,33 @@ class MethodInputs:
             return match
         return match_to_frames(match, self.resampled[0], self.resampled[1])
 
+    @property
+    def speed_search(self) -> bool:
+        """Whether sequence methods try more than one speed."""
+        return self.speeds != (1.0,)
+
+    def hypotheses(self, embeddings: str) -> Iterator[SpeedHypothesis]:
+        """Each speed hypothesis's per-scale inputs and the map of its answers to frames.
+
+        Equal speed (1.0) is the inputs as they are; other speeds resample the query
+        side of every scale alike; scales longer than the resampled query are left
+        out (verification still counts them as part of the hierarchy, see
+        :meth:`~mspr_torch.verification.CoarseToFine.forward`), and hypotheses too short
+        for the smallest window are left out.
+        """
+        base = self.scales(embeddings)
+        for v in self.speeds:
+            if v == 1.0:
+                yield SpeedHypothesis(1.0, base, self.to_frames)
+                continue
+            steps = query_steps(base[0].n_query, v)
+            at = steps.frames.to(self.device)
+            scales = tuple(
+                ScaleEmbeddings(s.size, s.query[:, at], s.ref) for s in base if s.size <= at.numel()
+            )
+            if scales:
+                yield SpeedHypothesis(v, scales, _composed(self.to_frames, steps, v), steps)
+
     def scales(self, embeddings: str) -> tuple[ScaleEmbeddings, ...]:
         """The per-scale inputs of ``embeddings``: "learned" or "euclidean"."""
         if embeddings == "learned":
@@ -74,6 +113,35 @@ class MethodInputs:
         if embeddings == "euclidean":
             return self.euclidean
         raise ValueError(f"embeddings must be 'learned' or 'euclidean', got {embeddings!r}")
+
+
+@dataclass(frozen=True)
+class SpeedHypothesis:
+    """One speed hypothesis of a sequence method.
+
+    Attributes:
+        speed: v, reference frames (or distance steps) per query frame (or step).
+        scales: per scale that fits, the ScaleEmbeddings with the query resampled under v.
+        to_frames: Match over the resampled query -> Match over the Q query frames,
+            carrying the speed.
+        steps: the query resampling (None at equal speed: the frames as they are).
+    """
+
+    speed: float
+    scales: tuple[ScaleEmbeddings, ...]
+    to_frames: Callable[[Match], Match]
+    steps: ResampledTraverse | None = None
+
+    def per_step(self, per_frame: torch.Tensor) -> torch.Tensor:
+        """(Q,) values per query frame -> (Q',) per step of this hypothesis."""
+        return per_frame if self.steps is None else per_frame[self.steps.frames.to(per_frame.device)]
+
+
+def _composed(to_frames: Callable[[Match], Match], steps: ResampledTraverse, speed: float):
+    def mapped(match: Match) -> Match:
+        return to_frames(steps_to_frames(match, steps, speed))
+
+    return mapped
 
 
 def build_inputs(
@@ -87,6 +155,7 @@ def build_inputs(
     center_traverses: bool = True,
     resample_step_m: float | str | None = "auto",
     scale_unit: str = "frames",
+    speed_search: SpeedSearch | None = None,
 ) -> MethodInputs:
     """Move features and heads to ``device``, centre, resample and embed every scale.
 
@@ -100,6 +169,7 @@ def build_inputs(
         resample_step_m: distance step of the resampling: "auto" (median reference
             step), metres, or None (off).
         scale_unit: "frames" or "metres", the unit of the bank's scale sizes.
+        speed_search: the speed hypotheses to try (None: equal speed only).
 
     Returns:
         The MethodInputs.
@@ -133,7 +203,19 @@ def build_inputs(
             for s, w in zip([s.size for s in bank.scales], sizes) if w in fits
         )
     euclidean = tuple(ScaleEmbeddings(s.size, q_seq, r_seq) for s in learned)
-    return MethodInputs(pair, query, reference, bank, matcher, learned, euclidean, resampled, device)
+    speeds: tuple[float, ...] = (1.0,)
+    smoothing = 1
+    if speed_search is not None and speed_search.active(resampled is not None):
+        short = speed_search.check_fits(len(q_seq), fits)
+        if short:
+            log.warning("under speeds %s the query is shorter than the longest window (%d): "
+                        "those hypotheses use the scales that fit", [round(v, 2) for v in short], max(fits))
+        speeds, smoothing = speed_search.speeds, speed_search.smoothing_frames
+        log.info("speed hypotheses %s (reference frames per query frame)",
+                 ", ".join(f"{v:.2f}" for v in speeds))
+    return MethodInputs(
+        pair, query, reference, bank, matcher, learned, euclidean, resampled, device, speeds, smoothing
+    )
 
 
 def _window_lengths(

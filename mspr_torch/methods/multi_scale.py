@@ -4,8 +4,15 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
+import torch
 
-from mspr_torch.matching import SequenceMatcher, pairwise_sq_dist, sequence_cost
+from mspr_torch.matching import (
+    SequenceMatcher,
+    best_per_frame,
+    common_scale_counts,
+    pairwise_sq_dist,
+    sequence_cost,
+)
 from mspr_torch.methods.base import Method
 from mspr_torch.methods.inputs import MethodInputs
 from mspr_torch.methods.results import MethodOutput, MethodResult, SequencePlotData
@@ -45,33 +52,57 @@ class MultiScale(Method):
         return verifier
 
     def run(self, name: str, inputs: MethodInputs) -> MethodOutput:
-        scales = inputs.scales(self.embeddings)
-        if self.embeddings == "euclidean" and len(scales) < 2:
+        if self.embeddings == "euclidean" and len(inputs.scales(self.embeddings)) < 2:
             return MethodOutput(())  # one scale without learning is single_scale on PCA
-        ms = self.build_verifier(inputs.matcher)(scales)
+        verifier = self.build_verifier(inputs.matcher)
+        # Every scale of a hypothesis sees the query resampled alike: one speed per anchor.
+        base = inputs.scales(self.embeddings)
+        sizes = [s.size for s in base]
+        hyps = list(inputs.hypotheses(self.embeddings))
+        cap = None
+        if len(hyps) > 1:  # at each frame, every hypothesis uses the same scales
+            cap = common_scale_counts([h.steps for h in hyps], base[0].n_query, sizes, verifier.matcher.anchor)
+        runs = [
+            (hyp, verifier(hyp.scales, hierarchy_sizes=sizes,
+                           max_scales=None if cap is None else hyp.per_step(cap)))
+            for hyp in hyps
+        ]
+        match, winner = best_per_frame(
+            [hyp.to_frames(ms.match) for hyp, ms in runs], inputs.speed_smoothing
+        )
+        extra = {"mode": runs[0][1].mode}
+        if inputs.speed_search:
+            extra["speed_hypotheses"] = len(runs)
         plots = None
         if self.cost_matrix_max_elements is not None:
-            plots = self._plot_data(inputs, ms)
-        result = MethodResult(name, inputs.to_frames(ms.match).cpu(), {"mode": ms.mode}, plots=plots)
-        return MethodOutput((result,))
+            plots = self._plot_data(inputs, runs, match, winner)
+        return MethodOutput((MethodResult(name, match.cpu(), extra, plots=plots),))
 
-    def _plot_data(self, inputs: MethodInputs, ms) -> SequencePlotData:
+    def _plot_data(self, inputs: MethodInputs, runs, match, winner: torch.Tensor) -> SequencePlotData:
         fine = inputs.scales(self.embeddings)[0]
+        equal = runs[0][1]  # the equal-speed hypothesis comes first
         cost = None
         if fine.n_query * fine.n_ref <= int(self.cost_matrix_max_elements):
             cost = sequence_cost(pairwise_sq_dist(fine.query[0], fine.ref[0]), fine.size).cpu()
-        finest = ms.per_scale[0]
+        finest = equal.per_scale[0]
+        # with speed search the sequence index space is the query frames themselves
+        final = match.index if inputs.speed_search else equal.match.index
+        per_scale = {}
+        for si, size in enumerate(equal.sizes):
+            options = []
+            for hyp, ms in runs:
+                s = next((p for p in ms.per_scale if p.size == size), None)
+                options.append(
+                    hyp.to_frames(s.match).index if s is not None
+                    else torch.full_like(match.index, -1)
+                )
+            per_scale[f"s{size}"] = torch.stack(options).gather(0, winner[None]).squeeze(0).cpu()
         return SequencePlotData(
             space=inputs.index_space,
             cost_matrix=cost,
             cost_matrix_matches={
-                "multi_scale": ms.match.index.cpu(),
+                "multi_scale": final.cpu(),
                 f"single scale s{finest.size}": finest.match.index.cpu(),
             },
-            per_scale_index={
-                f"s{s.size}": inputs.to_frames(s.match).index.cpu() for s in ms.per_scale
-            },
+            per_scale_index=per_scale,
         )
-
-
-__all__ = ["MultiScale"]

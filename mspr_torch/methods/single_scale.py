@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from mspr_torch.matching import best_per_frame
 from mspr_torch.methods.base import Method
 from mspr_torch.methods.inputs import MethodInputs
 from mspr_torch.methods.results import MethodOutput, MethodResult, OracleChoice
@@ -24,12 +25,19 @@ class SingleScales(Method):
         self.embeddings = embeddings
 
     def run(self, name: str, inputs: MethodInputs) -> MethodOutput:
+        # With speed hypotheses each one is matched at equal speed; otherwise the
+        # matcher's own straight-line speed search (``matching.speeds``) applies.
+        matcher = inputs.matcher.equal_speed() if inputs.speed_search else inputs.matcher
+        per_size: dict[int, list] = {}
+        for hyp in inputs.hypotheses(self.embeddings):
+            for scale in hyp.scales:
+                per_size.setdefault(scale.size, []).append(hyp.to_frames(matcher(scale).match))
         results, per_scale = [], []
-        for k, scale in enumerate(inputs.scales(self.embeddings)):
-            match = inputs.to_frames(inputs.matcher(scale).match).cpu()
-            extra = {"window_length": scale.size}
-            results.append(MethodResult(f"{name}_s{scale.size}", match, extra, headline=False))
-            per_scale.append(f"{name}_s{scale.size}")
+        for k, (size, matches) in enumerate(per_size.items()):
+            match = best_per_frame(matches, inputs.speed_smoothing)[0].cpu() if inputs.speed_search else matches[0].cpu()
+            extra = {"window_length": size}
+            results.append(MethodResult(f"{name}_s{size}", match, extra, headline=False))
+            per_scale.append(f"{name}_s{size}")
             if k == 0:
                 results.append(MethodResult(name, match, extra))
         return MethodOutput(tuple(results), (OracleChoice(f"{name}_best", tuple(per_scale)),))

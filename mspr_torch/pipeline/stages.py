@@ -113,6 +113,7 @@ def compare_methods(
         center_traverses=bool(cfg.pipeline.center_per_traverse),
         resample_step_m=cfg.pipeline.resample_step_m,
         scale_unit=cfg.scales.unit,
+        speed_search=instantiate(cfg.speed_search) if cfg.get("speed_search") else None,
     )
     methods = {name: instantiate(node) for name, node in cfg.methods.items()}
     return evaluate_run(run_methods(methods, inputs), pair)

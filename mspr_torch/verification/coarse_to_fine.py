@@ -113,12 +113,24 @@ class CoarseToFine(nn.Module):
                 raise ValueError(f"scale sizes must be distinct, got {s.size} twice")
         return scales
 
-    def forward(self, scales: Sequence[ScaleEmbeddings]) -> MultiScaleMatch:
+    def forward(
+        self,
+        scales: Sequence[ScaleEmbeddings],
+        *,
+        hierarchy_sizes: Sequence[int] | None = None,
+        max_scales: torch.Tensor | None = None,
+    ) -> MultiScaleMatch:
         """Verify the smallest scale's hypotheses with the coarser scales.
 
         Args:
             scales: one ScaleEmbeddings per scale (any order; query (M, Q, E), ref
                 (M, R, E), all with the same Q and R).
+            hierarchy_sizes: the window lengths of the whole hierarchy when some of its
+                longest scales are left out of ``scales`` (e.g. longer than this query):
+                a partial hierarchy counts them as absent everywhere. None: ``scales``.
+            max_scales: optional (Q,) long, the most scales (the smallest first) a
+                window anchored at each query frame may use, e.g. so that hypotheses
+                compared frame by frame use the same scales.
 
         Returns:
             MultiScaleMatch (final Match over the Q query frames, per-scale hypotheses).
@@ -138,6 +150,10 @@ class CoarseToFine(nn.Module):
         for s, a in zip(scales, alpha):
             w = anchors - a
             n_avail += ((w >= 0) & (w + s.size <= n_q)).long()
+        if max_scales is not None:
+            if max_scales.shape != (n_q,):
+                raise ValueError(f"max_scales must be (Q,) = ({n_q},), got {tuple(max_scales.shape)}")
+            n_avail = torch.minimum(n_avail, max_scales.to(dev)[anchors])
         n_win = anchors.numel()
         inf = float("inf")
         # Per-scale hypotheses (unrestricted argmin) and the final choice, per window.
@@ -148,6 +164,11 @@ class CoarseToFine(nn.Module):
         final_cost = torch.full((n_win,), inf, dtype=dtype, device=dev)
         per_chunk = mt.windows_per_chunk()
         sizes = [s.size for s in scales]
+        full_sizes = tuple(sizes) if hierarchy_sizes is None else tuple(sorted(hierarchy_sizes))
+        if full_sizes[: len(sizes)] != tuple(sizes):
+            raise ValueError(
+                f"hierarchy_sizes {list(full_sizes)} must start with the given scales' sizes {sizes}"
+            )
         for n_sc in self.hierarchy.scale_counts(len(scales)):
             todo = torch.nonzero(n_avail == n_sc).squeeze(1)
             sub, sub_alpha = scales[:n_sc], alpha[:n_sc]
@@ -165,7 +186,7 @@ class CoarseToFine(nn.Module):
                     hyp_head[si, win] = choice.gather(1, arg[:, None]).squeeze(1)
                     rows.append(cost)
                 chunk = WindowChunk(
-                    rows, hyp_start[:n_sc, win], tuple(sizes[:n_sc]), tuple(sub_alpha), tuple(sizes)
+                    rows, hyp_start[:n_sc, win], tuple(sizes[:n_sc]), tuple(sub_alpha), full_sizes
                 )
                 start, conf = self.rule.combine(chunk, self.hierarchy)
                 final_start[win], final_cost[win] = start, conf

@@ -96,7 +96,8 @@ def test_pr_curves_csv(tmp_path) -> None:
 def test_matches_csv(tmp_path) -> None:
     path = write_matches_csv(tmp_path / "matches.csv", MATCHES, GT)
     rows = list(csv.DictReader(path.open()))
-    assert list(rows[0]) == ["method", "query", "reference", "cost", "correct"]
+    assert list(rows[0]) == ["method", "query", "reference", "cost", "correct", "speed"]
+    assert {r["speed"] for r in rows} == {""}  # no method here carries a speed
     ss = [r for r in rows if r["method"] == "single_scale"]
     assert [int(r["query"]) for r in ss] == [0, 1, 2, 3]
     assert [int(r["reference"]) for r in ss] == [0, 2, -1, 3]
@@ -106,6 +107,13 @@ def test_matches_csv(tmp_path) -> None:
     with pytest.raises(ValueError, match="Q=5"):
         write_matches_csv(tmp_path / "bad.csv", MATCHES, torch.eye(5, dtype=torch.bool))
     assert not (tmp_path / "bad.csv").exists()
+
+
+def test_matches_csv_speed(tmp_path) -> None:
+    speed = torch.tensor([1.0, 4 / 3, float("nan"), 0.75], dtype=torch.float64)
+    m = Match(torch.tensor([0, 1, -1, 3]), torch.tensor([0.1, 0.2, math.inf, 0.4]), speed=speed)
+    rows = list(csv.DictReader(write_matches_csv(tmp_path / "m.csv", {"ms": m}, GT).open()))
+    assert [r["speed"] for r in rows] == ["1.0", "1.3333", "", "0.75"]
 
 
 def test_format_table() -> None:

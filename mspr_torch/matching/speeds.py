@@ -1,0 +1,234 @@
+"""Speed hypotheses: matching a query driven at an unknown speed, with no odometry.
+
+Speed belongs to the vehicle, not to a scale. Under the hypothesis that the query
+advances ``v`` reference frames per query frame, the query is resampled to one step
+per reference frame (query frame ``round(k / v)`` at step k, so 0.75x repeats every
+third frame and 1.33x drops every fourth), and the fast equal-speed sums then apply
+unchanged at every scale. Every scale's windows that share an anchor are matched
+under the same hypothesis. Each query frame then keeps the hypothesis whose answer is
+the most confident, which also tracks a speed that changes along the route: a
+hypothesis is a local straight line through the windows ending at that frame.
+
+Sequence costs of one window length are comparable across hypotheses (every window
+has the same number of steps), so picking the lowest cost is the usual sequence
+decision taken over one more dimension; the price at equal speed is more chances
+of a confident false match (measured in ``docs/design.md``).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+import torch
+
+from mspr_torch.match import Match
+from mspr_torch.matching.resample import ResampledTraverse, resample_by_distance
+
+WHEN = ("auto", "always", "never")
+
+
+class SpeedSearch:
+    """Which speed hypotheses sequence matching tries.
+
+    Args:
+        min_speed, max_speed: range of the query's speed relative to the reference
+            (reference frames per query frame, or distance steps per step).
+        count: hypotheses, spaced geometrically (equal ratios) over the range; 1.0 is
+            always among them (added when the grid misses it), and is tried first, so
+            it wins ties.
+        when: "auto" (on when the traverses are matched frame by frame, i.e. have no
+            distance to resample by), "always" (also on distance steps: absorbs
+            odometry scale error) or "never".
+        smoothing_frames: query frames of the causal moving mean of each hypothesis's
+            costs that picks the speed at each frame (1: the frame's own cost).
+    """
+
+    def __init__(
+        self,
+        *,
+        min_speed: float = 0.5,
+        max_speed: float = 2.0,
+        count: int = 9,
+        when: str = "auto",
+        smoothing_frames: int = 1,
+    ) -> None:
+        if when not in WHEN:
+            raise ValueError(f"speed_search.when must be one of {WHEN}, got {when!r}")
+        if not (isinstance(count, int) and count >= 1):
+            raise ValueError(f"speed_search.count must be an int >= 1, got {count!r}")
+        if not (min_speed > 0 and max_speed > 0 and math.isfinite(min_speed) and math.isfinite(max_speed)):
+            raise ValueError(
+                f"speed_search.min_speed and max_speed must be positive, got {min_speed!r} and {max_speed!r}"
+            )
+        if min_speed > max_speed:
+            raise ValueError(f"speed_search.min_speed {min_speed} is above max_speed {max_speed}")
+        if count > 1 and min_speed == max_speed:
+            raise ValueError(f"speed_search.count={count} hypotheses need min_speed < max_speed")
+        if not (isinstance(smoothing_frames, int) and smoothing_frames >= 1):
+            raise ValueError(f"speed_search.smoothing_frames must be an int >= 1, got {smoothing_frames!r}")
+        self.min_speed, self.max_speed, self.count, self.when = float(min_speed), float(max_speed), count, when
+        self.smoothing_frames = smoothing_frames
+
+    @property
+    def speeds(self) -> tuple[float, ...]:
+        """The hypotheses: 1.0 first (when in range), then the others in increasing order."""
+        grid = [self.min_speed] if self.count == 1 else np.geomspace(self.min_speed, self.max_speed, self.count)
+        others = sorted(float(v) for v in grid if not math.isclose(v, 1.0, rel_tol=1e-9))
+        first = [1.0] if self.min_speed <= 1.0 <= self.max_speed else []
+        return tuple(first + others)
+
+    def active(self, distance_resampled: bool) -> bool:
+        """Whether hypotheses are tried for a pair (matched by distance steps or frames)."""
+        if self.when == "never":
+            return False
+        return self.when == "always" or not distance_resampled
+
+    def check_fits(self, n_query: int, windows: Sequence[int]) -> list[float]:
+        """Check the range against the route; the hypotheses too slow for some windows.
+
+        A query at speed v < 1 covers only about v Q reference frames, so it gives
+        fewer steps than frames, and windows longer than that are left out of that
+        hypothesis (the others still verify it).
+
+        Args:
+            n_query: Q query frames (or steps) matched. windows: the window lengths S.
+
+        Returns:
+            The hypotheses under which the longest window does not fit.
+
+        Raises:
+            ValueError: when not even the shortest window fits the slowest hypothesis.
+        """
+        slowest = min(self.speeds)
+        steps = len(query_steps(n_query, slowest).frames)
+        if steps < min(windows):
+            raise ValueError(
+                f"speed_search.min_speed={self.min_speed} turns the {n_query} query frames into "
+                f"{steps} steps, fewer than the shortest window ({min(windows)}); raise min_speed "
+                f"or use smaller scales"
+            )
+        return [v for v in self.speeds if len(query_steps(n_query, v).frames) < max(windows)]
+
+    def __repr__(self) -> str:
+        return (f"SpeedSearch(min_speed={self.min_speed}, max_speed={self.max_speed}, "
+                f"count={self.count}, when={self.when!r})")
+
+
+def query_steps(n_query: int, speed: float) -> ResampledTraverse:
+    """The query resampled to one step per reference frame under a speed hypothesis.
+
+    Args:
+        n_query: Q query frames. speed: v reference frames per query frame.
+
+    Returns:
+        ResampledTraverse with about v (Q - 1) + 1 steps; ``frames`` (Q',) picks the
+        query frame shown at each step.
+    """
+    if not speed > 0:
+        raise ValueError(f"speed must be > 0, got {speed!r}")
+    return resample_by_distance(np.arange(n_query, dtype=np.float64) * speed, 1.0)
+
+
+def steps_to_frames(match: Match, steps: ResampledTraverse, speed: float) -> Match:
+    """A Match over the Q' speed steps -> over the Q query frames, with its speed.
+
+    Each query frame takes the answer of its nearest step; the reference side is not
+    resampled. The reported speed is ``speed`` times the step match's own (1 for
+    equal-speed matching).
+    """
+    dev = match.index.device
+    at = steps.step_of_frame.to(dev)
+    index, cost = match.index[at], match.cost[at]
+    ranked = None if match.ranked is None else match.ranked[at]
+    own = torch.ones_like(cost, dtype=torch.float64) if match.speed is None else match.speed[at]
+    speed_t = torch.where(index >= 0, own * speed, torch.full_like(own, float("nan")))
+    return Match(index, cost, ranked, speed_t)
+
+
+def best_per_frame(matches: Sequence[Match], smoothing_frames: int = 1) -> tuple[Match, torch.Tensor]:
+    """Per query frame, the answer of the hypothesis with the lowest (smoothed) cost.
+
+    Speed changes slowly, so the choice can use the costs of the last
+    ``smoothing_frames`` frames (a causal moving mean per hypothesis, over its answered
+    frames): a single frame's noise then does not switch the speed. The answer and
+    its confidence are the chosen hypothesis's own at that frame.
+
+    Args:
+        matches: one Match over the same Q frames per hypothesis (ties: the first).
+        smoothing_frames: W >= 1 frames of the causal mean (1: this frame's cost only).
+
+    Returns:
+        The combined Match, and (Q,) long the index of the winning hypothesis.
+    """
+    if not matches:
+        raise ValueError("best_per_frame needs at least one Match")
+    if not (isinstance(smoothing_frames, int) and smoothing_frames >= 1):
+        raise ValueError(f"smoothing_frames must be an int >= 1, got {smoothing_frames!r}")
+    cost = torch.stack([m.cost for m in matches])  # [V, Q]
+    score = cost if smoothing_frames == 1 else _causal_mean(cost, smoothing_frames)
+    score = torch.where(torch.isfinite(cost), score, torch.full_like(score, float("inf")))
+    best = score.argmin(0)  # first on ties
+    pick = best[None]
+
+    def take(x: torch.Tensor) -> torch.Tensor:
+        return x.gather(0, pick).squeeze(0)
+
+    index = take(torch.stack([m.index for m in matches]))
+    out_cost = take(cost)
+    speeds = [m.speed if m.speed is not None else torch.full_like(m.cost, float("nan"), dtype=torch.float64)
+              for m in matches]
+    speed = take(torch.stack(speeds))
+    ranked = None
+    if all(m.ranked is not None for m in matches):
+        stacked = torch.stack([m.ranked for m in matches])  # [V, Q, K]
+        ranked = stacked.gather(0, best[None, :, None].expand(1, *stacked.shape[1:])).squeeze(0)
+    return Match(index, out_cost, ranked, speed), best
+
+
+def _causal_mean(cost: torch.Tensor, window: int) -> torch.Tensor:
+    """(V, Q) -> (V, Q) mean of the finite costs of frames f - W + 1 .. f (+inf if none)."""
+    finite = torch.isfinite(cost)
+    val = torch.where(finite, cost, torch.zeros_like(cost)).double()
+    csum = torch.nn.functional.pad(val.cumsum(1), (1, 0))  # [V, Q + 1]
+    ccnt = torch.nn.functional.pad(finite.double().cumsum(1), (1, 0))
+    hi = torch.arange(1, cost.shape[1] + 1, device=cost.device)
+    lo = (hi - window).clamp(min=0)
+    total = csum[:, hi] - csum[:, lo]
+    count = ccnt[:, hi] - ccnt[:, lo]
+    mean = total / count.clamp(min=1)
+    return torch.where(count > 0, mean, torch.full_like(mean, float("inf"))).to(cost.dtype)
+
+
+def common_scale_counts(
+    steps: Sequence[ResampledTraverse | None], n_query: int, sizes: Sequence[int], anchor: str
+) -> torch.Tensor:
+    """Per query frame, how many scales fit around it under every hypothesis.
+
+    A faster hypothesis repeats query frames, so more of its windows fit early in the
+    route; comparing its answers with a slower one's at the same frame would pit a
+    fuller hierarchy against a partial one. Capping every hypothesis at the scales that
+    fit under all of them keeps the comparison fair.
+
+    Args:
+        steps: per hypothesis its query resampling (None: the frames as they are).
+        n_query: Q query frames. sizes: the window lengths, smallest first.
+        anchor: "end" or "center" (the matcher's anchor).
+
+    Returns:
+        (Q,) long: the number of smallest scales whose window fits at every frame.
+    """
+    from mspr_torch.matching.single_scale import anchor_offset
+
+    frames = torch.arange(n_query)
+    count = torch.full((n_query,), len(sizes), dtype=torch.long)
+    for st in steps:
+        at = frames if st is None else st.step_of_frame  # the step showing each frame
+        n = n_query if st is None else st.frames.numel()
+        fits = torch.zeros(n_query, dtype=torch.long)
+        for s in sizes:
+            w = at - anchor_offset(s, anchor)
+            fits += ((w >= 0) & (w + s <= n)).long()
+        count = torch.minimum(count, fits)
+    return count

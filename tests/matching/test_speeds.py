@@ -1,0 +1,129 @@
+"""Speed hypotheses: the grid, resampling per hypothesis, per-frame choice, fair hierarchies."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+from mspr_torch.match import Match
+from mspr_torch.matching import (
+    SpeedSearch,
+    best_per_frame,
+    common_scale_counts,
+    query_steps,
+    steps_to_frames,
+)
+from mspr_torch.matching.single_scale import anchor_offset
+
+
+def test_grid_is_geometric_with_equal_speed_first():
+    speeds = SpeedSearch(min_speed=0.5, max_speed=2.0, count=9).speeds
+    assert speeds[0] == 1.0 and len(speeds) == 9
+    rest = speeds[1:]
+    assert rest == tuple(sorted(rest)) and rest[0] == pytest.approx(0.5) and rest[-1] == pytest.approx(2.0)
+    ratios = [b / a for a, b in zip(sorted(speeds), sorted(speeds)[1:])]
+    assert ratios == pytest.approx([2 ** 0.25] * 8)
+    # a grid that misses 1.0 gets it added; a range without 1.0 does not
+    assert SpeedSearch(min_speed=0.5, max_speed=2.0, count=4).speeds[0] == 1.0
+    assert len(SpeedSearch(min_speed=0.5, max_speed=2.0, count=4).speeds) == 5
+    assert 1.0 not in SpeedSearch(min_speed=1.2, max_speed=1.5, count=3).speeds
+
+
+@pytest.mark.parametrize("kwargs,match", [
+    ({"min_speed": 0.0}, "positive"), ({"max_speed": -1.0}, "positive"),
+    ({"min_speed": 2.0, "max_speed": 1.0}, "above"), ({"count": 0}, "count"),
+    ({"count": 3, "min_speed": 1.0, "max_speed": 1.0}, "min_speed < max_speed"),
+    ({"when": "sometimes"}, "when"), ({"smoothing_frames": 0}, "smoothing_frames"),
+    ({"min_speed": math.inf}, "positive"),
+])
+def test_bad_settings_name_the_value(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        SpeedSearch(**kwargs)
+
+
+def test_active_and_fit_checks():
+    s = SpeedSearch()
+    assert s.active(distance_resampled=False) and not s.active(distance_resampled=True)
+    assert SpeedSearch(when="always").active(True) and not SpeedSearch(when="never").active(False)
+    assert s.check_fits(400, [6, 12, 96]) == []
+    too_slow = s.check_fits(150, [6, 96])  # 0.5 x 150 = 75 steps < 96
+    assert 0.5 in too_slow and 1.0 not in too_slow
+    with pytest.raises(ValueError, match="min_speed=0.5.*shortest window"):
+        s.check_fits(20, [12, 24])
+
+
+def test_query_steps_repeat_and_drop_frames():
+    # 4/3: the query skipped every 4th reference frame, so its frames are shown again
+    assert query_steps(7, 4 / 3).frames.tolist() == [0, 1, 2, 2, 3, 4, 5, 5, 6]
+    # 3/4: the query repeated every 3rd reference frame, so steps skip frames
+    assert query_steps(9, 0.75).frames.tolist() == [0, 1, 3, 4, 5, 7, 8]  # step k: frame k / 0.75
+    assert query_steps(5, 1.0).frames.tolist() == [0, 1, 2, 3, 4]
+    with pytest.raises(ValueError, match="speed"):
+        query_steps(5, 0.0)
+
+
+def test_steps_to_frames_carries_the_speed():
+    steps = query_steps(4, 2.0)  # 7 steps, frame f at step 2f
+    m = Match(torch.arange(7), torch.arange(7).double(), None, torch.ones(7, dtype=torch.float64))
+    out = steps_to_frames(m, steps, 2.0)
+    assert out.index.tolist() == [0, 2, 4, 6] and out.cost.tolist() == [0, 2, 4, 6]
+    assert out.speed.tolist() == [2.0] * 4
+
+
+def plain_choice(costs, window):
+    """Loop reference: per frame, the hypothesis with the lowest mean of its finite
+    costs over the last `window` frames, among those answering the frame."""
+    n_v, n_q = len(costs), len(costs[0])
+    pick = []
+    for f in range(n_q):
+        best, arg = math.inf, 0
+        for v in range(n_v):
+            if not math.isfinite(costs[v][f]):
+                continue
+            vals = [c for c in costs[v][max(0, f - window + 1): f + 1] if math.isfinite(c)]
+            score = sum(vals) / len(vals)
+            if score < best:
+                best, arg = score, v
+        pick.append(arg)
+    return pick
+
+
+@pytest.mark.parametrize("window", [1, 3, 8])
+def test_best_per_frame_equals_loop(window):
+    g = torch.Generator().manual_seed(0)
+    n_v, n_q = 4, 30
+    cost = torch.randn(n_v, n_q, generator=g, dtype=torch.float64)
+    cost[torch.rand(n_v, n_q, generator=g) < 0.2] = math.inf
+    matches = [Match(torch.where(torch.isfinite(c), torch.arange(n_q) + v, -1), c, None,
+                     torch.full((n_q,), 0.5 + v, dtype=torch.float64)) for v, c in enumerate(cost)]
+    out, win = best_per_frame(matches, window)
+    want = plain_choice(cost.tolist(), window)
+    assert win.tolist() == want
+    for f, v in enumerate(want):
+        assert int(out.index[f]) == int(matches[v].index[f])
+        assert float(out.cost[f]) == float(cost[v, f]) or not math.isfinite(cost[v, f])
+        assert float(out.speed[f]) == 0.5 + v
+
+
+def test_best_per_frame_of_one_is_that_match():
+    m = Match(torch.tensor([3, -1, 2]), torch.tensor([0.5, math.inf, 0.1]), torch.tensor([[3, 1], [-1, -1], [2, 0]]))
+    out, win = best_per_frame([m])
+    assert torch.equal(out.index, m.index) and torch.equal(out.cost, m.cost) and torch.equal(out.ranked, m.ranked)
+    assert win.tolist() == [0, 0, 0]
+
+
+@pytest.mark.parametrize("anchor", ["end", "center"])
+def test_common_scale_counts_equals_loop(anchor):
+    n_q, sizes, speeds = 40, [3, 6, 12], [1.0, 0.6, 1.7]
+    steps = [None if v == 1.0 else query_steps(n_q, v) for v in speeds]
+    got = common_scale_counts(steps, n_q, sizes, anchor)
+    for f in range(n_q):
+        counts = []
+        for st in steps:
+            j = f if st is None else int(st.step_of_frame[f])
+            n = n_q if st is None else st.frames.numel()
+            counts.append(sum(0 <= j - anchor_offset(s, anchor) and j - anchor_offset(s, anchor) + s <= n
+                              for s in sizes))
+        assert int(got[f]) == min(counts), f"frame {f}"
