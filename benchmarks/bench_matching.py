@@ -10,6 +10,9 @@
     ``torch.mm`` of the same size, and against the ``baddbmm`` with broadcast norms it
     replaced.
 (3) time and peak memory of the chunked recognition on a large route.
+(4) speed search: the same 20 heads under the default 9 speed hypotheses (0.5-2x,
+    the query resampled per hypothesis, every scale alike, as the pipeline does), and
+    under the matcher's straight-line search over 9 slopes, beside equal speed.
 
 Times are medians over ``--repeat`` runs; compare ratios within one run (shared
 machines are noisy).
@@ -30,7 +33,7 @@ from collections.abc import Callable
 
 import torch
 
-from mspr_torch.matching import ScaleEmbeddings, SequenceMatcher, pairwise_sq_dist
+from mspr_torch.matching import ScaleEmbeddings, SequenceMatcher, SpeedSearch, pairwise_sq_dist, query_steps
 
 SIZES = (6, 12, 24, 48, 96)
 
@@ -123,6 +126,28 @@ def bench_recognition(n: int, dim: int, dev: torch.device, repeat: int) -> None:
     return t_fast
 
 
+def bench_speed_search(n: int, dim: int, dev: torch.device, repeat: int, t_equal: float) -> None:
+    scales = bank(n, 20, dim, dev)
+    speeds = SpeedSearch().speeds
+    steps = {v: query_steps(n, v).frames.to(dev) for v in speeds if v != 1.0}
+
+    def hypotheses() -> None:
+        for v in speeds:
+            for sc in scales:
+                if v == 1.0:
+                    SequenceMatcher()(sc)
+                elif sc.size <= steps[v].numel():
+                    SequenceMatcher()(ScaleEmbeddings(sc.size, sc.query[:, steps[v]], sc.ref))
+
+    lines = SequenceMatcher(speeds=list(speeds))
+    t_hyp = _median_time(hypotheses, dev, max(1, repeat // 2))
+    t_line = _median_time(lambda: run_all(scales, lines), dev, max(1, repeat // 2))
+    print(f"(4) speed search, E={dim}, 20 heads on {n} x {n}, {len(speeds)} speeds 0.5-2x: "
+          f"{t_hyp:.2f} s with the query resampled per hypothesis (the pipeline's; "
+          f"{t_hyp / t_equal:.1f}x equal speed), {t_line:.2f} s with straight-line search "
+          f"(matching.speeds); equal speed {t_equal:.2f} s")
+
+
 def bench_distances(n: int, dim: int, dev: torch.device, repeat: int) -> None:
     g = torch.Generator().manual_seed(2)
     q = torch.randn(4, n, dim, generator=g).to(dev)
@@ -192,6 +217,7 @@ def main() -> None:
     for dim in args.dim:
         t_fast = bench_recognition(n_main, dim, dev, args.repeat)
         bench_double_loop(120 if not args.quick else 60, n_main, dim, t_fast)
+        bench_speed_search(n_main, dim, dev, args.repeat, t_fast)
     for dim in args.dim:
         bench_distances(n_main, dim, dev, args.repeat)
     if not args.skip_memory:

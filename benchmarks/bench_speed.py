@@ -4,7 +4,7 @@
     python benchmarks/bench_speed.py --pairs nordland_sw gp_day corridor demo
     python benchmarks/bench_speed.py --variants equal 1.5x stop20 burst
     python benchmarks/bench_speed.py speed_search.when=never  # Hydra overrides for every run
-    python benchmarks/bench_speed.py --quick                  # Nordland, first 400 frames, 2 variants (CI)
+    python benchmarks/bench_speed.py --quick                  # Nordland 300 frames, pixels (CI)
 
 For each pair the heads are trained once at equal speed (``pipeline.train``, written to
 ``<out>/<pair>/train``); each variant (:mod:`mspr_torch.data.variants`: frames of the
@@ -68,10 +68,12 @@ VARIANTS = {
     "1.5x": {"kind": "constant", "speed": 1.5},
     "smooth": {"kind": "smooth", "speed_lo": 0.7, "speed_hi": 1.4, "period_frames": 300},
     "stop20": {"kind": "stop", "stop_frames": 20},
-    "burst": {"kind": "burst", "speed": 2.5, "burst_frames": 5, "every_frames": 200, "first_frame": 100},
+    "burst": {"kind": "burst", "speed": 2.5, "burst_frames": 5, "every_frames": 200,
+              "first_frame": 100},
 }
 DEFAULT_VARIANTS = ["equal", "0.75x", "1.33x", "1.5x", "smooth", "stop20"]
-METHODS = ("multi_scale", "multi_scale_paper", "multi_scale_euclidean", "single_scale_best", "seqslam")
+METHODS = ("multi_scale", "multi_scale_paper", "multi_scale_euclidean", "single_scale_best",
+           "seqslam")
 QUICK_MAX_FRAMES = 300
 
 
@@ -80,11 +82,13 @@ def compose_config(name: str, overrides: list[str]) -> DictConfig:
         return compose(config_name=name, overrides=overrides)
 
 
-def wrap_dataset(cfg: DictConfig, variant: dict, max_frames: int | None) -> None:
+def wrap_dataset(cfg: DictConfig, variant: dict, max_frames: int | None,
+                 drop_distance: bool = True) -> None:
     """Replace ``cfg.dataset`` by a ``load_speed_variant`` node around it (in place)."""
     with open_dict(cfg):
-        cfg.dataset = {"_target_": "mspr_torch.data.variants.load_speed_variant", "base": cfg.dataset,
-                       "max_frames": max_frames, "drop_distance": True, **variant}
+        cfg.dataset = {"_target_": "mspr_torch.data.variants.load_speed_variant",
+                       "base": cfg.dataset, "max_frames": max_frames,
+                       "drop_distance": drop_distance, **variant}
 
 
 def train_pair(overrides: list[str], out: Path, max_frames: int | None, reuse: bool) -> float:
@@ -95,10 +99,7 @@ def train_pair(overrides: list[str], out: Path, max_frames: int | None, reuse: b
     t = time.time()
     cfg = compose_config("train", [*overrides, f"paths.output_dir={out}"])
     if max_frames is not None:  # the same first frames as the variants, query as recorded
-        with open_dict(cfg):
-            cfg.dataset = {"_target_": "mspr_torch.data.variants.load_speed_variant",
-                           "base": cfg.dataset, "max_frames": max_frames, "kind": "constant",
-                           "speed": 1.0}
+        wrap_dataset(cfg, VARIANTS["equal"], max_frames, drop_distance=False)
     pipeline.train(cfg)
     return time.time() - t
 
@@ -106,7 +107,8 @@ def train_pair(overrides: list[str], out: Path, max_frames: int | None, reuse: b
 def eval_variant(overrides: list[str], checkpoint: Path, variant: dict, max_frames: int | None,
                  out: Path) -> dict:
     """Evaluate ``checkpoint`` on the variant; the run's metrics.json."""
-    cfg = compose_config("eval", [*overrides, f"checkpoint={checkpoint}", f"paths.output_dir={out}"])
+    cfg = compose_config("eval", [*overrides, f"checkpoint={checkpoint}",
+                                  f"paths.output_dir={out}"])
     wrap_dataset(cfg, variant, max_frames)
     pipeline.evaluate(cfg)
     return json.loads((out / "metrics.json").read_text())
@@ -123,8 +125,8 @@ def summary(metrics: dict) -> dict:
 
 
 def markdown(results: list[dict]) -> str:
-    head = "| pair | variant | Q | " + " | ".join(METHODS) + " | Δ multi_scale vs equal |"
-    lines = [head, "|" + "---|" * (len(METHODS) + 4)]
+    head = "| pair | variant | Q | v | " + " | ".join(METHODS) + " | Δ multi_scale vs equal |"
+    lines = [head, "|" + "---|" * (len(METHODS) + 5)]
     equal = {r["pair"]: r["methods"].get("multi_scale") for r in results if r["variant"] == "equal"}
     for r in results:
         m = r["methods"]
@@ -140,13 +142,14 @@ def markdown(results: list[dict]) -> str:
         ref, ms = equal.get(r["pair"]), m.get("multi_scale")
         gap = "–" if ref is None or ms is None else (
             f"{ms['recall_at_100p'] - ref['recall_at_100p']:+.2f} / {ms['auc'] - ref['auc']:+.2f}")
-        lines.append(f"| {r['label']} | {r['variant']} | {r['n_query']} | " + " | ".join(cells)
-                     + f" | {gap} |")
+        row = f"| {r['label']} | {r['variant']} | {r['n_query']} | {r['mean_speed']:.2f} | "
+        lines.append(row + " | ".join(cells) + f" | {gap} |")
     return "\n".join(lines)
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--pairs", nargs="+", default=["nordland_sw"], choices=list(PAIRS))
     ap.add_argument("--variants", nargs="+", default=DEFAULT_VARIANTS, choices=list(VARIANTS),
                     help="'equal' is always run: the gaps are measured against it")
@@ -156,9 +159,10 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=ROOT / "outputs" / "bench_speed")
     ap.add_argument("--plots", action="store_true", help="write each run's figures (off: faster)")
     ap.add_argument("--reuse-training", action="store_true",
-                    help="reuse <out>/<pair>/train/heads.ckpt when it exists instead of training again")
+                    help="reuse <out>/<pair>/train/heads.ckpt when it exists (no training)")
     ap.add_argument("--quick", action="store_true",
-                    help=f"nordland_sw, first {QUICK_MAX_FRAMES} frames, 2 epochs, equal + 1.33x (CI)")
+                    help=f"nordland_sw, first {QUICK_MAX_FRAMES} frames, pixels, 2 epochs, "
+                         "equal + 1.33x (CI)")
     ap.add_argument("overrides", nargs="*", help="extra Hydra overrides for every run")
     args = ap.parse_args()
     logging.basicConfig(level=logging.WARNING)
@@ -184,7 +188,8 @@ def main() -> None:
         for name in variants:
             variant = VARIANTS[name]
             t = time.time()
-            metrics = eval_variant(overrides, train_dir, variant, max_frames, args.out / pair / name)
+            run_dir = args.out / pair / name
+            metrics = eval_variant(overrides, train_dir, variant, max_frames, run_dir)
             base_q = metrics["dataset"]["n_query"] if base_q is None else base_q
             frames = variant_frames(base_q, **variant)
             results.append({
@@ -192,15 +197,16 @@ def main() -> None:
                 "query": metrics["dataset"]["query"], "n_query": metrics["dataset"]["n_query"],
                 "mean_speed": round(float(frames[-1]) / max(len(frames) - 1, 1), 4),
                 "train_seconds": round(train_s, 1), "seconds": round(time.time() - t, 1),
-                "run_dir": str(args.out / pair / name), "methods": summary(metrics),
+                "run_dir": str(run_dir), "methods": summary(metrics),
             })
     table = markdown(results)
     machine = {"cores": os.cpu_count(), "python": platform.python_version(),
                "torch": __import__("torch").__version__, "platform": platform.platform(),
                "command": " ".join(sys.argv), "seconds": round(time.time() - t0, 1)}
     atomic_write_json(args.out / "speed.json", {"machine": machine, "results": results})
-    print(f"\nR@100P / AUC per method on speed variants of the query; heads trained at equal speed; "
-          f"Δ: multi_scale minus its equal-speed figure. Saved {args.out / 'speed.json'}\n")
+    print("\nR@100P / AUC per method on speed variants of the query (v: mean speed, recorded "
+          "query frames per variant frame); heads trained at equal speed; Δ: multi_scale "
+          f"minus its equal-speed figure. Saved {args.out / 'speed.json'}\n")
     print(table)
     print(f"\n{machine}")
 

@@ -121,7 +121,8 @@ def stop_speeds(n_frames: int, *, stop_frames: int, at_frame: int | None = None)
         at_frame: original frame where the vehicle stands still; None: ``n_frames // 2``.
 
     Returns:
-        (n_frames - 1 + stop_frames,) speeds of 1, with 0 at steps ``at_frame .. at_frame + stop_frames - 1``.
+        (n_frames - 1 + stop_frames,) speeds: 1, and 0 at steps ``at_frame`` to
+        ``at_frame + stop_frames - 1``.
     """
     _check_frame_count(n_frames)
     if int(stop_frames) != stop_frames or stop_frames < 0:
@@ -151,8 +152,9 @@ def burst_speeds(
     Args:
         n_frames: Q, original query frames.
         speed: speed during a burst (> 0; 2-3 for a sudden acceleration).
-        burst_frames: steps per burst (>= 1). every_frames: output frames from one burst
-            start to the next (>= burst_frames). first_frame: output frame of the first burst (>= 0).
+        burst_frames: steps per burst (>= 1).
+        every_frames: output frames from one burst start to the next (>= burst_frames).
+        first_frame: output frame of the first burst (>= 0).
 
     Returns:
         (K,) speeds, enough steps to reach the last original frame.
@@ -163,7 +165,9 @@ def burst_speeds(
         if int(value) != value or value < low:
             raise ValueError(f"{arg} must be an integer >= {low}, got {value!r}")
     if every_frames < burst_frames:
-        raise ValueError(f"every_frames must be >= burst_frames = {burst_frames}, got {every_frames!r}")
+        raise ValueError(
+            f"every_frames must be >= burst_frames = {burst_frames}, got {every_frames!r}"
+        )
     speeds = np.ones(_steps_to_end(n_frames, min(1.0, float(speed))))
     for start in range(int(first_frame), len(speeds), int(every_frames)):
         speeds[start : start + int(burst_frames)] = float(speed)
@@ -224,7 +228,9 @@ def true_speed(frames: Sequence[int] | np.ndarray) -> np.ndarray:
     """
     idx = np.asarray(frames)
     if idx.ndim != 1 or len(idx) < 2:
-        raise ValueError(f"frames must be a 1-D sequence of at least 2 indices, got shape {idx.shape}")
+        raise ValueError(
+            f"frames must be a 1-D sequence of at least 2 indices, got shape {idx.shape}"
+        )
     return np.gradient(idx.astype(np.float64))
 
 
@@ -261,7 +267,9 @@ def with_query_frames(
     return RoutePair(pair.name, pair.reference, query, gt, dict(pair.tolerance))
 
 
-def speed_variant(pair: RoutePair, kind: str, *, drop_distance: bool = False, **params) -> RoutePair:
+def speed_variant(
+    pair: RoutePair, kind: str, *, drop_distance: bool = False, **params
+) -> RoutePair:
     """The pair with its query driven at the speed profile ``kind``.
 
     The query is named ``<query>@<label>`` (:func:`variant_label`, e.g. ``winter@1.33x``).
@@ -294,7 +302,9 @@ def speed_variant(pair: RoutePair, kind: str, *, drop_distance: bool = False, **
         timestamps_s=stamps[0] + period_s * np.arange(len(frames)),
         odometry_m=variant.query.odometry_m,
     )
-    return RoutePair(variant.name, variant.reference, query, variant.ground_truth, variant.tolerance)
+    return RoutePair(
+        variant.name, variant.reference, query, variant.ground_truth, variant.tolerance
+    )
 
 
 def truncate_pair(pair: RoutePair, max_frames: int) -> RoutePair:
@@ -317,7 +327,8 @@ def truncate_pair(pair: RoutePair, max_frames: int) -> RoutePair:
             routes.append(route)
         else:
             idx = np.arange(int(max_frames))
-            routes.append(_take(route, idx, name=f"{route.name}[:{int(max_frames)}]", drop_distance=False))
+            name = f"{route.name}[:{int(max_frames)}]"
+            routes.append(_take(route, idx, name=name, drop_distance=False))
     ref, qry = routes
     gt = pair.ground_truth[: len(qry), : len(ref)].clone()  # (Q', R')
     return RoutePair(pair.name, ref, qry, gt, dict(pair.tolerance))
@@ -331,7 +342,7 @@ def load_speed_variant(
     drop_distance: bool = False,
     **params,
 ) -> RoutePair:
-    """Dataset loader of a speed variant: ``base`` cut to ``max_frames``, then :func:`speed_variant`.
+    """Dataset loader of a speed variant: ``base`` cut to ``max_frames``, then varied.
 
     For ``conf`` and Hydra: ``base`` is another dataset node, which Hydra instantiates
     first, e.g. ``{_target_: mspr_torch.data.variants.load_speed_variant, kind: constant,
@@ -349,7 +360,9 @@ def load_speed_variant(
         RoutePair with the variant query.
     """
     if not isinstance(base, RoutePair):
-        raise ValueError(f"base must be a RoutePair (a dataset node with a _target_), got {type(base).__name__}")
+        raise ValueError(
+            f"base must be a RoutePair (a dataset node with a _target_), got {type(base).__name__}"
+        )
     if max_frames is not None:
         base = truncate_pair(base, max_frames)
     return speed_variant(base, kind, drop_distance=drop_distance, **params)
@@ -384,7 +397,9 @@ def _check_frames(frames: Sequence[int] | np.ndarray, n: int, route_name: str) -
     """(K,) int64 indices, or a ValueError naming the first bad entry."""
     arr = np.asarray(frames)
     if arr.ndim != 1 or len(arr) == 0:
-        raise ValueError(f"frames must be a non-empty 1-D sequence of indices, got shape {arr.shape}")
+        raise ValueError(
+            f"frames must be a non-empty 1-D sequence of indices, got shape {arr.shape}"
+        )
     if not (np.issubdtype(arr.dtype, np.integer) or np.issubdtype(arr.dtype, np.floating)):
         raise ValueError(f"frames must be integer indices, got dtype {arr.dtype}")
     if np.issubdtype(arr.dtype, np.floating):
@@ -396,8 +411,8 @@ def _check_frames(frames: Sequence[int] | np.ndarray, n: int, route_name: str) -
     if bad.size:
         i = int(bad[0])
         raise ValueError(
-            f"frames[{i}] = {arr[i].item()!r} is out of range for query {route_name!r} with {n} frames "
-            f"(valid: 0..{n - 1})"
+            f"frames[{i}] = {arr[i].item()!r} is out of range for query {route_name!r} "
+            f"with {n} frames (valid: 0..{n - 1})"
         )
     return arr.astype(np.int64)
 

@@ -43,6 +43,12 @@ class SpeedSearch:
             odometry scale error) or "never".
         smoothing_frames: query frames of the causal moving mean of each hypothesis's
             costs that picks the speed at each frame (1: the frame's own cost).
+        profile_frames: 0 keeps each frame's best hypothesis. W > 0 refines: the
+            winning speeds become a speed profile (causal running median over W
+            frames, :func:`speed_profile`), and the query, resampled along it, is
+            matched once more (:func:`query_steps_along`); its answers are the result.
+            A constant grid can only come near a speed between its points, and long
+            windows drift off it; the profile follows the actual speed.
     """
 
     def __init__(
@@ -53,6 +59,7 @@ class SpeedSearch:
         count: int = 9,
         when: str = "auto",
         smoothing_frames: int = 1,
+        profile_frames: int = 0,
     ) -> None:
         if when not in WHEN:
             raise ValueError(f"speed_search.when must be one of {WHEN}, got {when!r}")
@@ -70,6 +77,9 @@ class SpeedSearch:
             raise ValueError(f"speed_search.smoothing_frames must be an int >= 1, got {smoothing_frames!r}")
         self.min_speed, self.max_speed, self.count, self.when = float(min_speed), float(max_speed), count, when
         self.smoothing_frames = smoothing_frames
+        if not (isinstance(profile_frames, int) and profile_frames >= 0):
+            raise ValueError(f"speed_search.profile_frames must be an int >= 0, got {profile_frames!r}")
+        self.profile_frames = profile_frames
 
     @property
     def speeds(self) -> tuple[float, ...]:
@@ -131,18 +141,20 @@ def query_steps(n_query: int, speed: float) -> ResampledTraverse:
     return resample_by_distance(np.arange(n_query, dtype=np.float64) * speed, 1.0)
 
 
-def steps_to_frames(match: Match, steps: ResampledTraverse, speed: float) -> Match:
+def steps_to_frames(match: Match, steps: ResampledTraverse, speed: float | torch.Tensor) -> Match:
     """A Match over the Q' speed steps -> over the Q query frames, with its speed.
 
     Each query frame takes the answer of its nearest step; the reference side is not
-    resampled. The reported speed is ``speed`` times the step match's own (1 for
-    equal-speed matching).
+    resampled. The reported speed is ``speed`` (a constant, or (Q,) per query frame)
+    times the step match's own (1 for equal-speed matching).
     """
     dev = match.index.device
     at = steps.step_of_frame.to(dev)
     index, cost = match.index[at], match.cost[at]
     ranked = None if match.ranked is None else match.ranked[at]
     own = torch.ones_like(cost, dtype=torch.float64) if match.speed is None else match.speed[at]
+    if isinstance(speed, torch.Tensor):
+        speed = speed.to(own.device, own.dtype)
     speed_t = torch.where(index >= 0, own * speed, torch.full_like(own, float("nan")))
     return Match(index, cost, ranked, speed_t)
 
@@ -232,3 +244,89 @@ def common_scale_counts(
             fits += ((w >= 0) & (w + s <= n)).long()
         count = torch.minimum(count, fits)
     return count
+
+
+def speed_profile(speed: torch.Tensor, window: int) -> torch.Tensor:
+    """A smooth speed profile from per-frame speed estimates (e.g. each frame's best hypothesis).
+
+    A causal running median (the lower middle value) over the last ``window`` frames
+    (on log speed, ignoring NaN), so single-frame outliers do not move it and a robot could compute it online;
+    frames before the first estimate take the first one, and 1.0 when there is none.
+
+    Args:
+        speed: (Q,) float speeds, NaN where unknown.
+        window: W >= 1 frames of the running median.
+
+    Returns:
+        (Q,) float64 positive speeds.
+    """
+    if not (isinstance(window, int) and window >= 1):
+        raise ValueError(f"window must be an int >= 1, got {window!r}")
+    log_v = torch.log(speed.double().cpu())
+    n = log_v.numel()
+    out = torch.full((n,), float("nan"), dtype=torch.float64)
+    for f in range(n):  # Q medians of W values: cheap next to matching
+        vals = log_v[max(0, f - window + 1) : f + 1]
+        vals = vals[torch.isfinite(vals)]
+        if vals.numel():
+            out[f] = vals.median()
+    known = torch.isfinite(out)
+    if not bool(known.any()):
+        return torch.ones(n, dtype=torch.float64)
+    out[: int(torch.nonzero(known)[0])] = out[known][0]
+    return torch.exp(out)
+
+
+def query_steps_along(speed: torch.Tensor) -> ResampledTraverse:
+    """The query resampled to one step per reference frame along a varying speed profile.
+
+    Args:
+        speed: (Q,) positive speeds, reference frames per query frame at each frame.
+
+    Returns:
+        ResampledTraverse of the query: the pseudo-distance of frame f is the sum of the
+        speeds of frames 0 .. f - 1, resampled every reference frame.
+    """
+    v = speed.double().cpu()
+    if v.ndim != 1 or not bool((v > 0).all()):
+        raise ValueError("speed must be a (Q,) tensor of positive speeds")
+    distance = torch.cat([v.new_zeros(1), v[:-1].cumsum(0)])
+    return resample_by_distance(distance.numpy(), 1.0)
+
+
+def interpolated_speed(matches: Sequence[Match], speeds: Sequence[float]) -> torch.Tensor:
+    """Per query frame, the speed between grid points where the cost is lowest.
+
+    The costs of the best hypothesis and its two neighbours on the (log) speed grid are
+    fitted with a parabola, whose vertex is the estimate (clamped between the
+    neighbours); at the ends of the grid or next to unanswered hypotheses it is the
+    best grid speed itself.
+
+    Args:
+        matches: one Match over the same Q frames per hypothesis.
+        speeds: the hypotheses' speeds, in the order of ``matches``.
+
+    Returns:
+        (Q,) float64 speeds; NaN where no hypothesis answered.
+    """
+    if len(matches) != len(speeds) or not matches:
+        raise ValueError(f"need one speed per Match, got {len(speeds)} speeds for {len(matches)} matches")
+    order = sorted(range(len(speeds)), key=lambda i: speeds[i])
+    x = torch.log(torch.tensor([speeds[i] for i in order], dtype=torch.float64))  # [V]
+    cost = torch.stack([matches[i].cost.double().cpu() for i in order])  # [V, Q]
+    n_v, n_q = cost.shape
+    best = cost.argmin(0)  # [Q]
+    cols = torch.arange(n_q)
+    out = x[best].clone()
+    inner = (best > 0) & (best < n_v - 1)
+    lo, hi = (best - 1).clamp(min=0), (best + 1).clamp(max=n_v - 1)
+    c0, c1, c2 = cost[lo, cols], cost[best, cols], cost[hi, cols]
+    x0, x1, x2 = x[lo], x[best], x[hi]
+    ok = inner & torch.isfinite(c0) & torch.isfinite(c1) & torch.isfinite(c2)
+    num = (x1 - x0) ** 2 * (c1 - c2) - (x1 - x2) ** 2 * (c1 - c0)
+    den = (x1 - x0) * (c1 - c2) - (x1 - x2) * (c1 - c0)
+    ok &= den.abs() > 1e-12
+    vertex = x1 - 0.5 * num / torch.where(ok, den, torch.ones_like(den))
+    out = torch.where(ok, torch.minimum(torch.maximum(vertex, x0), x2), out)
+    out = torch.where(torch.isfinite(c1), out, torch.full_like(out, float("nan")))
+    return torch.exp(out)

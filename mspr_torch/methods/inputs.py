@@ -28,6 +28,7 @@ from mspr_torch.matching import (
     center_per_traverse,
     match_to_frames,
     query_steps,
+    query_steps_along,
     resample_by_distance,
     steps_to_frames,
 )
@@ -54,6 +55,8 @@ class MethodInputs:
             speed search is off.
         speed_smoothing: frames of the causal mean of costs that picks each frame's
             speed (:func:`~mspr_torch.matching.best_per_frame`).
+        speed_profile_frames: frames of the running median that turns the picked
+            speeds into a profile to match along once more (0: no refinement).
     """
 
     pair: RoutePair
@@ -67,6 +70,7 @@ class MethodInputs:
     device: torch.device
     speeds: tuple[float, ...] = (1.0,)
     speed_smoothing: int = 1
+    speed_profile_frames: int = 0
 
     @property
     def index_space(self) -> str:
@@ -106,6 +110,19 @@ class MethodInputs:
             if scales:
                 yield SpeedHypothesis(v, scales, _composed(self.to_frames, steps, v), steps)
 
+    def along(self, embeddings: str, speed: torch.Tensor) -> SpeedHypothesis:
+        """The per-scale inputs with the query resampled along a (Q,) speed profile.
+
+        Only for frames matched as they are (no distance resampling).
+        """
+        if self.resampled is not None:
+            raise ValueError("a speed profile applies to frames matched as they are, not to distance steps")
+        steps = query_steps_along(speed)
+        at = steps.frames.to(self.device)
+        base = self.scales(embeddings)
+        scales = tuple(ScaleEmbeddings(s.size, s.query[:, at], s.ref) for s in base if s.size <= at.numel())
+        return SpeedHypothesis(float("nan"), scales, _composed(self.to_frames, steps, speed), steps)
+
     def scales(self, embeddings: str) -> tuple[ScaleEmbeddings, ...]:
         """The per-scale inputs of ``embeddings``: "learned" or "euclidean"."""
         if embeddings == "learned":
@@ -137,7 +154,7 @@ class SpeedHypothesis:
         return per_frame if self.steps is None else per_frame[self.steps.frames.to(per_frame.device)]
 
 
-def _composed(to_frames: Callable[[Match], Match], steps: ResampledTraverse, speed: float):
+def _composed(to_frames: Callable[[Match], Match], steps: ResampledTraverse, speed: float | torch.Tensor):
     def mapped(match: Match) -> Match:
         return to_frames(steps_to_frames(match, steps, speed))
 
@@ -204,17 +221,19 @@ def build_inputs(
         )
     euclidean = tuple(ScaleEmbeddings(s.size, q_seq, r_seq) for s in learned)
     speeds: tuple[float, ...] = (1.0,)
-    smoothing = 1
+    smoothing, profile = 1, 0
     if speed_search is not None and speed_search.active(resampled is not None):
         short = speed_search.check_fits(len(q_seq), fits)
         if short:
             log.warning("under speeds %s the query is shorter than the longest window (%d): "
                         "those hypotheses use the scales that fit", [round(v, 2) for v in short], max(fits))
         speeds, smoothing = speed_search.speeds, speed_search.smoothing_frames
+        profile = speed_search.profile_frames if resampled is None else 0
         log.info("speed hypotheses %s (reference frames per query frame)",
                  ", ".join(f"{v:.2f}" for v in speeds))
     return MethodInputs(
-        pair, query, reference, bank, matcher, learned, euclidean, resampled, device, speeds, smoothing
+        pair, query, reference, bank, matcher, learned, euclidean, resampled, device, speeds, smoothing,
+        profile,
     )
 
 

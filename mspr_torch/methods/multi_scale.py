@@ -10,8 +10,10 @@ from mspr_torch.matching import (
     SequenceMatcher,
     best_per_frame,
     common_scale_counts,
+    interpolated_speed,
     pairwise_sq_dist,
     sequence_cost,
+    speed_profile,
 )
 from mspr_torch.methods.base import Method
 from mspr_torch.methods.inputs import MethodInputs
@@ -70,6 +72,14 @@ class MultiScale(Method):
         match, winner = best_per_frame(
             [hyp.to_frames(ms.match) for hyp, ms in runs], inputs.speed_smoothing
         )
+        if inputs.speed_search and inputs.speed_profile_frames:
+            # match once more along the speed profile the hypotheses found
+            estimate = interpolated_speed([hyp.to_frames(ms.match) for hyp, ms in runs], [h.speed for h, _ in runs])
+            profile = speed_profile(estimate, inputs.speed_profile_frames)
+            hyp = inputs.along(self.embeddings, profile)
+            runs = [(hyp, verifier(hyp.scales, hierarchy_sizes=sizes))]
+            match = hyp.to_frames(runs[0][1].match)
+            winner = torch.zeros_like(match.index)
         extra = {"mode": runs[0][1].mode}
         if inputs.speed_search:
             extra["speed_hypotheses"] = len(runs)

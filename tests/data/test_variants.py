@@ -63,7 +63,8 @@ def test_constant_one_is_the_identity():
 
 def test_stop_repeats_one_frame():
     assert stop_speeds(6, stop_frames=3, at_frame=2).tolist() == [1, 1, 0, 0, 0, 1, 1, 1]
-    assert variant_frames(6, "stop", stop_frames=3, at_frame=2).tolist() == [0, 1, 2, 2, 2, 2, 3, 4, 5]
+    frames = variant_frames(6, "stop", stop_frames=3, at_frame=2)
+    assert frames.tolist() == [0, 1, 2, 2, 2, 2, 3, 4, 5]
     # default: the middle of the route; a stop of 0 frames changes nothing
     assert variant_frames(6, "stop", stop_frames=1).tolist() == [0, 1, 2, 3, 3, 4, 5]
     assert variant_frames(6, "stop", stop_frames=0).tolist() == list(range(6))
@@ -181,12 +182,14 @@ def test_corridor_variant(corridor_dir):
     out = speed_variant(pair, "constant", speed=1.5)
     assert len(out.query) == 74  # 0, 1, 3, 4, ..., 109
     assert out.query.frames[2] == pair.query.frames[3]
-    assert torch.equal(out.ground_truth, pair.ground_truth[variant_frames(111, "constant", speed=1.5)])
+    frames = variant_frames(111, "constant", speed=1.5)
+    assert torch.equal(out.ground_truth, pair.ground_truth[frames])
 
 
 def test_bad_frames_name_the_value():
     pair = _pair(n_query=8)
-    with pytest.raises(ValueError, match=r"frames\[2\] = 8 is out of range .* 8 frames \(valid: 0..7\)"):
+    message = r"frames\[2\] = 8 is out of range .* 8 frames \(valid: 0..7\)"
+    with pytest.raises(ValueError, match=message):
         with_query_frames(pair, [0, 1, 8])
     with pytest.raises(ValueError, match=r"frames\[1\] = -1"):
         with_query_frames(pair, [0, -1])

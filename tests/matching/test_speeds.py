@@ -12,7 +12,10 @@ from mspr_torch.matching import (
     SpeedSearch,
     best_per_frame,
     common_scale_counts,
+    interpolated_speed,
     query_steps,
+    query_steps_along,
+    speed_profile,
     steps_to_frames,
 )
 from mspr_torch.matching.single_scale import anchor_offset
@@ -127,3 +130,47 @@ def test_common_scale_counts_equals_loop(anchor):
             counts.append(sum(0 <= j - anchor_offset(s, anchor) and j - anchor_offset(s, anchor) + s <= n
                               for s in sizes))
         assert int(got[f]) == min(counts), f"frame {f}"
+
+
+def test_speed_profile_is_a_causal_median_of_log_speed():
+    nan = float("nan")
+    speed = torch.tensor([nan, nan, 1.0, 4.0, 0.25, 1.0, 2.0, nan, 2.0], dtype=torch.float64)
+    got = speed_profile(speed, 3)
+    # frames before the first estimate take it; then the (lower) median of the last 3
+    # finite log speeds: one outlier (4.0, 0.25) never moves it
+    want = [1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 2.0]
+    assert got.tolist() == pytest.approx(want)
+    assert speed_profile(torch.full((4,), nan), 5).tolist() == [1.0] * 4
+    with pytest.raises(ValueError, match="window"):
+        speed_profile(speed, 0)
+
+
+def test_query_steps_along_a_constant_profile_equals_the_constant_hypothesis():
+    for v in (0.75, 4 / 3):
+        along = query_steps_along(torch.full((30,), v, dtype=torch.float64)).frames
+        const = query_steps(30, v).frames
+        # the same steps, up to the rounding of exact ties (a summed vs a multiplied position)
+        assert along.shape == const.shape and int((along - const).abs().max()) <= 1
+        assert int((along != const).sum()) <= 2
+    # a stop: the profile keeps the frames of a slow stretch close together
+    prof = torch.tensor([1.0] * 5 + [0.5] * 4 + [1.0] * 5, dtype=torch.float64)
+    frames = query_steps_along(prof).frames.tolist()
+    assert frames[:5] == [0, 1, 2, 3, 4] and frames[-1] == 13 and len(frames) == 12
+    with pytest.raises(ValueError, match="positive"):
+        query_steps_along(torch.tensor([1.0, 0.0]))
+
+
+def test_interpolated_speed_finds_the_vertex_between_grid_points():
+    speeds = list(SpeedSearch().speeds)
+    true = torch.tensor([4 / 3, 0.75, 1.0, 0.5, 1.9], dtype=torch.float64)  # last two: near the ends
+    x = torch.log(torch.tensor(speeds, dtype=torch.float64))
+    matches = []
+    for xv in x:
+        cost = (xv - torch.log(true.double())) ** 2  # a parabola in log speed per frame
+        matches.append(Match(torch.zeros(5, dtype=torch.long), cost))
+    got = interpolated_speed(matches, speeds)
+    assert got[:3].tolist() == pytest.approx([4 / 3, 0.75, 1.0], rel=1e-9)
+    assert float(got[3]) == pytest.approx(0.5)  # at the end of the grid: the grid speed
+    assert 1.68 < float(got[4]) <= 2.0
+    unanswered = [Match(torch.full((5,), -1), torch.full((5,), math.inf)) for _ in speeds]
+    assert torch.isnan(interpolated_speed(unanswered, speeds)).all()
