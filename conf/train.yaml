@@ -34,8 +34,12 @@ speed_search:
   _target_: mspr_torch.matching.SpeedSearch
   min_speed: 0.5      # reference frames per query frame
   max_speed: 2.0
-  count: 9            # geometric grid (ratio 2^(1/4) here); 1.0 is always included
+  count: 17           # geometric grid (ratio 2^(1/8) here); 1.0 is always included
   when: auto          # auto: only when frames are matched as they are (no distance) | always | never
+  smoothing_frames: 1 # causal mean of costs over this many frames picks each frame's speed
+  profile_frames: 48  # refine: the grid's speeds -> a running-median profile; match along it (0: off)
+  refine_factors: [0.92, 0.96, 1.04, 1.08]   # relative speeds around the profile, with 1
+  min_windows: 4      # auto: only when min_speed x query frames >= this x the longest window
 
 # Method whose recall at 100 % precision train.py returns (the objective of sweeps).
 objective: multi_scale

@@ -39,16 +39,24 @@ class SpeedSearch:
             always among them (added when the grid misses it), and is tried first, so
             it wins ties.
         when: "auto" (on when the traverses are matched frame by frame, i.e. have no
-            distance to resample by), "always" (also on distance steps: absorbs
-            odometry scale error) or "never".
+            distance to resample by, and the query is long enough, see
+            ``min_windows``), "always" (also on distance steps: absorbs odometry scale
+            error; and on short routes) or "never".
+        min_windows: with "auto", speed search needs the slowest hypothesis to hold the
+            longest window this many times (``min_speed * Q >= min_windows * S_max``).
+            On shorter routes, few frames are verified by the long windows under every
+            hypothesis, and the extra hypotheses mostly add confident false matches.
         smoothing_frames: query frames of the causal moving mean of each hypothesis's
             costs that picks the speed at each frame (1: the frame's own cost).
-        profile_frames: 0 keeps each frame's best hypothesis. W > 0 refines: the
-            winning speeds become a speed profile (causal running median over W
-            frames, :func:`speed_profile`), and the query, resampled along it, is
-            matched once more (:func:`query_steps_along`); its answers are the result.
-            A constant grid can only come near a speed between its points, and long
-            windows drift off it; the profile follows the actual speed.
+        profile_frames: 0 keeps each frame's best grid hypothesis. W > 0 refines: the
+            speed between grid points with the lowest cost (:func:`interpolated_speed`)
+            becomes a profile (causal running median over W frames,
+            :func:`speed_profile`), and the query is matched again along the profile
+            times each of ``refine_factors`` (and 1); each frame keeps the most
+            confident of those. A grid can only come near a speed between its points,
+            and long windows drift off a slightly wrong speed; the profile follows the
+            actual one.
+        refine_factors: relative speeds around the profile tried when refining.
     """
 
     def __init__(
@@ -60,6 +68,8 @@ class SpeedSearch:
         when: str = "auto",
         smoothing_frames: int = 1,
         profile_frames: int = 0,
+        refine_factors: Sequence[float] = (0.92, 0.96, 1.04, 1.08),
+        min_windows: float = 4.0,
     ) -> None:
         if when not in WHEN:
             raise ValueError(f"speed_search.when must be one of {WHEN}, got {when!r}")
@@ -80,6 +90,13 @@ class SpeedSearch:
         if not (isinstance(profile_frames, int) and profile_frames >= 0):
             raise ValueError(f"speed_search.profile_frames must be an int >= 0, got {profile_frames!r}")
         self.profile_frames = profile_frames
+        factors = [float(f) for f in refine_factors]
+        if any(not (f > 0 and math.isfinite(f)) for f in factors):
+            raise ValueError(f"speed_search.refine_factors must be positive, got {list(refine_factors)}")
+        self.refine_factors = (1.0, *sorted(f for f in factors if f != 1.0))
+        if not min_windows >= 0:
+            raise ValueError(f"speed_search.min_windows must be >= 0, got {min_windows!r}")
+        self.min_windows = float(min_windows)
 
     @property
     def speeds(self) -> tuple[float, ...]:
@@ -89,11 +106,23 @@ class SpeedSearch:
         first = [1.0] if self.min_speed <= 1.0 <= self.max_speed else []
         return tuple(first + others)
 
-    def active(self, distance_resampled: bool) -> bool:
-        """Whether hypotheses are tried for a pair (matched by distance steps or frames)."""
+    def active(self, distance_resampled: bool, n_query: int | None = None, longest_window: int | None = None) -> bool:
+        """Whether hypotheses are tried for a pair.
+
+        Args:
+            distance_resampled: the pair is matched on distance steps (odometry, GPS).
+            n_query: Q query frames, and longest_window: S_max, for the length check
+                of "auto" (skipped when not given).
+        """
         if self.when == "never":
             return False
-        return self.when == "always" or not distance_resampled
+        if self.when == "always":
+            return True
+        if distance_resampled:
+            return False
+        if n_query is None or longest_window is None:
+            return True
+        return min(self.speeds) * n_query >= self.min_windows * longest_window
 
     def check_fits(self, n_query: int, windows: Sequence[int]) -> list[float]:
         """Check the range against the route; the hypotheses too slow for some windows.

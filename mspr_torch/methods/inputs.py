@@ -57,6 +57,7 @@ class MethodInputs:
             speed (:func:`~mspr_torch.matching.best_per_frame`).
         speed_profile_frames: frames of the running median that turns the picked
             speeds into a profile to match along once more (0: no refinement).
+        refine_factors: relative speeds around that profile, 1.0 first.
     """
 
     pair: RoutePair
@@ -71,6 +72,7 @@ class MethodInputs:
     speeds: tuple[float, ...] = (1.0,)
     speed_smoothing: int = 1
     speed_profile_frames: int = 0
+    refine_factors: tuple[float, ...] = (1.0,)
 
     @property
     def index_space(self) -> str:
@@ -221,19 +223,25 @@ def build_inputs(
         )
     euclidean = tuple(ScaleEmbeddings(s.size, q_seq, r_seq) for s in learned)
     speeds: tuple[float, ...] = (1.0,)
-    smoothing, profile = 1, 0
-    if speed_search is not None and speed_search.active(resampled is not None):
+    smoothing, profile, factors = 1, 0, (1.0,)
+    if speed_search is not None and not speed_search.active(resampled is not None, len(q_seq), max(fits)):
+        if speed_search.active(resampled is not None):
+            log.info("speed search off: %d query frames are too few for speeds down to %.2f with %d-frame "
+                     "windows (speed_search.min_windows=%g; when=always forces it)",
+                     len(q_seq), min(speed_search.speeds), max(fits), speed_search.min_windows)
+    elif speed_search is not None:
         short = speed_search.check_fits(len(q_seq), fits)
         if short:
             log.warning("under speeds %s the query is shorter than the longest window (%d): "
                         "those hypotheses use the scales that fit", [round(v, 2) for v in short], max(fits))
         speeds, smoothing = speed_search.speeds, speed_search.smoothing_frames
         profile = speed_search.profile_frames if resampled is None else 0
+        factors = speed_search.refine_factors
         log.info("speed hypotheses %s (reference frames per query frame)",
                  ", ".join(f"{v:.2f}" for v in speeds))
     return MethodInputs(
         pair, query, reference, bank, matcher, learned, euclidean, resampled, device, speeds, smoothing,
-        profile,
+        profile, factors,
     )
 
 

@@ -60,41 +60,49 @@ class MultiScale(Method):
         # Every scale of a hypothesis sees the query resampled alike: one speed per anchor.
         base = inputs.scales(self.embeddings)
         sizes = [s.size for s in base]
-        hyps = list(inputs.hypotheses(self.embeddings))
-        cap = None
-        if len(hyps) > 1:  # at each frame, every hypothesis uses the same scales
-            cap = common_scale_counts([h.steps for h in hyps], base[0].n_query, sizes, verifier.matcher.anchor)
-        runs = [
-            (hyp, verifier(hyp.scales, hierarchy_sizes=sizes,
-                           max_scales=None if cap is None else hyp.per_step(cap)))
-            for hyp in hyps
-        ]
-        match, winner = best_per_frame(
-            [hyp.to_frames(ms.match) for hyp, ms in runs], inputs.speed_smoothing
-        )
+        runs, match, winner = self._best_of(verifier, list(inputs.hypotheses(self.embeddings)), inputs, sizes)
+        n_runs = len(runs)
         if inputs.speed_search and inputs.speed_profile_frames:
-            # match once more along the speed profile the hypotheses found
-            estimate = interpolated_speed([hyp.to_frames(ms.match) for hyp, ms in runs], [h.speed for h, _ in runs])
+            # again along the speed profile the grid found, and around it
+            estimate = interpolated_speed([h.to_frames(ms.match) for h, ms in runs], [h.speed for h, _ in runs])
             profile = speed_profile(estimate, inputs.speed_profile_frames)
-            hyp = inputs.along(self.embeddings, profile)
-            runs = [(hyp, verifier(hyp.scales, hierarchy_sizes=sizes))]
-            match = hyp.to_frames(runs[0][1].match)
-            winner = torch.zeros_like(match.index)
+            around = [inputs.along(self.embeddings, profile * f) for f in inputs.refine_factors]
+            runs, match, winner = self._best_of(verifier, around, inputs, sizes)
+            n_runs += len(runs)
         extra = {"mode": runs[0][1].mode}
         if inputs.speed_search:
-            extra["speed_hypotheses"] = len(runs)
+            extra["speed_hypotheses"] = n_runs
         plots = None
         if self.cost_matrix_max_elements is not None:
             plots = self._plot_data(inputs, runs, match, winner)
         return MethodOutput((MethodResult(name, match.cpu(), extra, plots=plots),))
 
+    def _best_of(self, verifier: CoarseToFine, hyps: list, inputs: MethodInputs, sizes: list[int]):
+        """Verify every hypothesis and keep, per query frame, the most confident answer.
+
+        Every scale of a hypothesis sees the query resampled alike (one speed per
+        anchor), and at each frame all hypotheses use the same scales.
+        """
+        cap = None
+        if len(hyps) > 1:
+            n_query = inputs.scales(self.embeddings)[0].n_query
+            cap = common_scale_counts([h.steps for h in hyps], n_query, sizes, verifier.matcher.anchor)
+        runs = [
+            (hyp, verifier(hyp.scales, hierarchy_sizes=sizes,
+                           max_scales=None if cap is None else hyp.per_step(cap)))
+            for hyp in hyps
+        ]
+        match, winner = best_per_frame([h.to_frames(ms.match) for h, ms in runs], inputs.speed_smoothing)
+        return runs, match, winner
+
     def _plot_data(self, inputs: MethodInputs, runs, match, winner: torch.Tensor) -> SequencePlotData:
         fine = inputs.scales(self.embeddings)[0]
-        equal = runs[0][1]  # the equal-speed hypothesis comes first
+        equal = runs[0][1]  # equal speed (or the profile itself) comes first
         cost = None
         if fine.n_query * fine.n_ref <= int(self.cost_matrix_max_elements):
             cost = sequence_cost(pairwise_sq_dist(fine.query[0], fine.ref[0]), fine.size).cpu()
         finest = equal.per_scale[0]
+        finest_index = runs[0][0].to_frames(finest.match).index if inputs.speed_search else finest.match.index
         # with speed search the sequence index space is the query frames themselves
         final = match.index if inputs.speed_search else equal.match.index
         per_scale = {}
@@ -112,7 +120,7 @@ class MultiScale(Method):
             cost_matrix=cost,
             cost_matrix_matches={
                 "multi_scale": final.cpu(),
-                f"single scale s{finest.size}": finest.match.index.cpu(),
+                f"single scale s{finest.size}": finest_index.cpu(),
             },
             per_scale_index=per_scale,
         )

@@ -50,6 +50,12 @@ def test_active_and_fit_checks():
     s = SpeedSearch()
     assert s.active(distance_resampled=False) and not s.active(distance_resampled=True)
     assert SpeedSearch(when="always").active(True) and not SpeedSearch(when="never").active(False)
+    # auto needs the slowest hypothesis to hold the longest window min_windows times
+    assert s.active(False, n_query=768, longest_window=96) and not s.active(False, n_query=767, longest_window=96)
+    assert SpeedSearch(when="always").active(False, n_query=111, longest_window=96)
+    assert SpeedSearch(min_windows=0.5).active(False, n_query=111, longest_window=96)
+    with pytest.raises(ValueError, match="min_windows"):
+        SpeedSearch(min_windows=-1)
     assert s.check_fits(400, [6, 12, 96]) == []
     too_slow = s.check_fits(150, [6, 96])  # 0.5 x 150 = 75 steps < 96
     assert 0.5 in too_slow and 1.0 not in too_slow

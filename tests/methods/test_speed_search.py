@@ -1,0 +1,94 @@
+"""Multi-scale matching of a query driven at another speed, without odometry.
+
+A frame-aligned pair of feature traverses (a smooth random walk: neighbouring frames
+look alike, as on a real route, plus per-frame noise) is turned into speed variants by
+dropping or repeating query frames (mspr_torch.data.variants), with the ground truth
+carried along. Floors measured on this seed (AUC of multi_scale, speed search off ->
+on): equal speed 0.994 -> 0.994, 0.75x 0.744 -> 0.996, 1.33x 0.518 -> 0.887, 1.5x
+0.161 -> 0.895, a 20-frame stop 0.972 -> 0.971. The asserts leave about 0.04 below
+those figures for other BLAS roundings; the equal-speed cost must stay within 0.01.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from mspr_torch.data.ground_truth import frame_tolerance_mask
+from mspr_torch.data.route import Route, RoutePair
+from mspr_torch.data.variants import speed_variant, variant_frames
+from mspr_torch.eval.metrics import evaluate_match
+from mspr_torch.heads import HeadBank
+from mspr_torch.matching import SequenceMatcher, SpeedSearch
+from mspr_torch.methods import MultiScale, SingleScales, build_inputs
+from mspr_torch.scales import Scale
+from mspr_torch.verification import CoarseToFine
+
+N, DIM = 900, 8
+SIZES = (6, 12, 24)
+
+
+@pytest.fixture(scope="module")
+def traverses():
+    g = torch.Generator().manual_seed(4)
+    walk = torch.randn(N, DIM, generator=g).cumsum(0) * 0.3  # places change slowly
+    walk += torch.randn(N, DIM, generator=g)  # and each frame has its own detail
+    ref = walk + 0.4 * torch.randn(N, DIM, generator=g)
+    qry = walk + 0.4 * torch.randn(N, DIM, generator=g)
+    frames = np.zeros((N, 1, 1, 3), dtype=np.uint8)
+    pair = RoutePair("walk", Route("ref", frames), Route("qry", frames), frame_tolerance_mask(N, N, 2),
+                     {"frames": 2})
+    return pair, ref, qry
+
+
+def run(pair, ref, qry, speed_search):
+    bank = HeadBank([Scale(size=s, offsets=1) for s in SIZES], in_dim=DIM)
+    inputs = build_inputs(pair, ref, qry, bank, SequenceMatcher(), torch.device("cpu"),
+                          center_traverses=False, speed_search=speed_search)
+    ms = MultiScale(verifier=CoarseToFine).run("multi_scale", inputs).results[0]
+    singles = SingleScales().run("single_scale", inputs).results
+    best_single = max((evaluate_match(r.match, pair.ground_truth) for r in singles if r.name != "single_scale"),
+                      key=lambda m: m.auc)
+    return evaluate_match(ms.match, pair.ground_truth), best_single, ms.match
+
+
+@pytest.mark.parametrize("kind,params,floor", [
+    ("constant", {"speed": 0.75}, 0.95), ("constant", {"speed": 4 / 3}, 0.85),
+    ("constant", {"speed": 1.5}, 0.85), ("stop", {"stop_frames": 20}, 0.93),
+])
+def test_speed_variants(traverses, kind, params, floor):
+    pair, ref, qry = traverses
+    variant = speed_variant(pair, kind, drop_distance=True, **params)
+    at = torch.as_tensor(variant_frames(N, kind, **params))
+    off, _, _ = run(variant, ref, qry[at], SpeedSearch(when="never"))
+    on, _, match = run(variant, ref, qry[at], SpeedSearch(profile_frames=48, count=17))
+    assert on.auc >= floor and on.auc >= off.auc - 0.01
+    if kind == "constant":
+        assert on.auc >= off.auc + 0.1  # the equal-speed matcher misses these
+        answered = torch.isfinite(match.speed)
+        assert float(match.speed[answered].median()) == pytest.approx(params["speed"], rel=0.03)
+
+
+def test_equal_speed_cost_is_small(traverses):
+    pair, ref, qry = traverses
+    on, _, match = run(pair, ref, qry, SpeedSearch(profile_frames=48, count=17))
+    off, _, _ = run(pair, ref, qry, SpeedSearch(when="never"))
+    assert on.auc >= off.auc - 0.01 and on.recall_at_100p >= off.recall_at_100p - 0.01
+    assert float(match.speed[torch.isfinite(match.speed)].median()) == pytest.approx(1.0, abs=0.01)
+
+
+def test_short_routes_stay_at_equal_speed(traverses):
+    """auto: too few frames for the slowest hypothesis to hold the longest window 4 times."""
+    pair, ref, qry = traverses
+    short = speed_variant(pair, "constant", drop_distance=True, speed=1.0)
+    bank = HeadBank([Scale(size=s, offsets=1) for s in SIZES], in_dim=DIM)
+    n = 191  # 0.5 x 191 < 4 x 24
+    sub = RoutePair("walk", Route("ref", short.reference.frames[:n]), Route("qry", short.query.frames[:n]),
+                    short.ground_truth[:n, :n], {"frames": 2})
+    inputs = build_inputs(sub, ref[:n], qry[:n], bank, SequenceMatcher(), torch.device("cpu"),
+                          speed_search=SpeedSearch())
+    assert not inputs.speed_search and inputs.speeds == (1.0,)
+    forced = build_inputs(sub, ref[:n], qry[:n], bank, SequenceMatcher(), torch.device("cpu"),
+                          speed_search=SpeedSearch(when="always"))
+    assert forced.speed_search and len(forced.speeds) == 9
