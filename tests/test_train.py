@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import csv
 import json
 import os
 import subprocess
@@ -50,7 +51,13 @@ def test_demo_run_exports_the_contract(demo_run):
         assert (out / "plots" / name).stat().st_size > 10_000, name
     header = (out / "pr_curves.csv").read_text().splitlines()[0]
     assert header == "method,threshold,precision,recall"
-    assert (out / "matches.csv").read_text().splitlines()[0] == "method,query,reference,cost,correct"
+    rows = list(csv.DictReader((out / "matches.csv").open()))
+    assert list(rows[0]) == ["method", "query", "reference", "cost", "correct", "speed"]
+    # sequence methods report the speed each answer was matched at; single frames none
+    ms = [float(r["speed"]) for r in rows if r["method"] == "multi_scale" and r["speed"]]
+    assert ms and 0.5 < sorted(ms)[len(ms) // 2] < 2.0  # the demo query drives at 0.7-1.3x
+    assert all(r["speed"] == "" for r in rows if r["method"] == "nearest_neighbour")
+    assert (out / "plots" / "speed.png").stat().st_size > 10_000
     assert (out / "heads.ckpt").is_file()
     assert "multi_scale" in stdout and "R@100P" in stdout
 
