@@ -10,7 +10,7 @@
     ``torch.mm`` of the same size, and against the ``baddbmm`` with broadcast norms it
     replaced.
 (3) time and peak memory of the chunked recognition on a large route.
-(4) speed search: the same 20 heads under the default 9 speed hypotheses (0.5-2x,
+(4) speed search: the same 20 heads under 9 speed hypotheses (0.5-2x,
     the query resampled per hypothesis, every scale alike, as the pipeline does), and
     under the matcher's straight-line search over 9 slopes, beside equal speed.
 
@@ -128,7 +128,7 @@ def bench_recognition(n: int, dim: int, dev: torch.device, repeat: int) -> None:
 
 def bench_speed_search(n: int, dim: int, dev: torch.device, repeat: int, t_equal: float) -> None:
     scales = bank(n, 20, dim, dev)
-    speeds = SpeedSearch().speeds
+    speeds = SpeedSearch(count=9).speeds  # the 9 hypotheses of the speed target
     steps = {v: query_steps(n, v).frames.to(dev) for v in speeds if v != 1.0}
 
     def hypotheses() -> None:

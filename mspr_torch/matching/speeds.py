@@ -64,10 +64,10 @@ class SpeedSearch:
         *,
         min_speed: float = 0.5,
         max_speed: float = 2.0,
-        count: int = 9,
+        count: int = 17,
         when: str = "auto",
         smoothing_frames: int = 1,
-        profile_frames: int = 0,
+        profile_frames: int = 48,
         refine_factors: Sequence[float] = (0.92, 0.96, 1.04, 1.08),
         min_windows: float = 4.0,
     ) -> None:

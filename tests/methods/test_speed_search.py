@@ -91,4 +91,4 @@ def test_short_routes_stay_at_equal_speed(traverses):
     assert not inputs.speed_search and inputs.speeds == (1.0,)
     forced = build_inputs(sub, ref[:n], qry[:n], bank, SequenceMatcher(), torch.device("cpu"),
                           speed_search=SpeedSearch(when="always"))
-    assert forced.speed_search and len(forced.speeds) == 9
+    assert forced.speed_search and len(forced.speeds) == 17
