@@ -537,12 +537,13 @@ class SeqSLAM:
 
         Returns:
             :class:`Match` with (Q,) index (-1 = no answer), (Q,) cost (uniqueness
-            ratio or trajectory score, lower = more confident; +inf = no answer) and
-            (Q, top_k) ranked.
+            ratio or trajectory score, lower = more confident; +inf = no answer),
+            (Q, top_k) ranked and (Q,) speed, the best trajectory's velocity.
         """
         res = self.search(query_feats, ref_feats)
         cost = res.uniqueness if self.confidence == "uniqueness" else res.score
-        return Match(res.index, cost, res.ranked)
+        speed = torch.where(res.index >= 0, res.velocity.double(), torch.full_like(res.velocity.double(), float("nan")))
+        return Match(res.index, cost, res.ranked, speed)
 
     def match_routes(
         self, reference: Route, query: Route, device: str | torch.device = "cpu"

@@ -285,3 +285,16 @@ def test_gardens_point_accuracy(gardens_point_features, ref_name, query_name, r1
     assert r1 >= r1_floor, f"R@1 {r1:.3f} < {r1_floor}"
     assert r100p >= r100p_floor, f"R@100P {r100p:.3f} < {r100p_floor}"
     assert math.isfinite(r1)
+
+
+def test_match_reports_the_trajectory_velocity():
+    """A query that advances 1.2 reference frames per frame is matched at velocity 1.2."""
+    g = torch.Generator().manual_seed(0)
+    ref = torch.rand(120, 16, generator=g)
+    rows = torch.round(torch.arange(0, 119, 1.2)).long()
+    query = ref[rows] + 0.01 * torch.rand(len(rows), 16, generator=g)
+    match = SeqSLAM(ds=10, v_min=0.8, v_max=1.2, v_step=0.1, contrast_window=10).match_features(query, ref)
+    answered = match.index >= 0
+    assert answered.sum() > len(rows) // 2
+    assert torch.isnan(match.speed[~answered]).all()
+    assert float(match.speed[answered].median()) == pytest.approx(1.2)
