@@ -1,4 +1,10 @@
-"""Multi-scale sequence matching verified coarse to fine (Chen et al. 2016, §3.6)."""
+"""Multi-scale sequence matching verified coarse to fine (Chen et al. 2016, §3.6).
+
+Without distance to resample by, the query's speed is unknown: every speed hypothesis
+of the inputs is verified with all scales alike, each frame keeps the most confident,
+and (when configured) the query is verified once more along the speed profile those
+answers trace, and around it (:mod:`mspr_torch.matching.speeds`).
+"""
 
 from __future__ import annotations
 
