@@ -66,7 +66,7 @@ def _nearest(sorted_values: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
 
 
 def match_to_frames(
-    match: Match, query: ResampledTraverse, ref: ResampledTraverse
+    match: Match, query: ResampledTraverse, ref: ResampledTraverse | None
 ) -> Match:
     """Map a match made in resampled index space back to original frames.
 
@@ -76,7 +76,8 @@ def match_to_frames(
     Args:
         match: Match over the Q' query steps, indices into the R' reference steps.
         query: the query traverse's ResampledTraverse (Q' steps, Q frames).
-        ref: the reference traverse's ResampledTraverse.
+        ref: the reference traverse's ResampledTraverse, or None when the reference
+            was matched frame by frame (its indices stay as they are).
 
     Returns:
         Match over the Q original query frames, indices into original reference frames.
@@ -88,19 +89,19 @@ def match_to_frames(
         )
     dev = match.index.device
     steps = query.step_of_frame.to(dev)
-    ref_frames = ref.frames.to(dev)
-    idx = match.index[steps]
-    out = torch.where(idx >= 0, ref_frames[idx.clamp(min=0)], idx)
-    ranked = None
-    if match.ranked is not None:
-        rk = match.ranked[steps]
-        ranked = torch.where(rk >= 0, ref_frames[rk.clamp(min=0)], rk)
+    out = match.index[steps]
+    ranked = None if match.ranked is None else match.ranked[steps]
+    if ref is not None:
+        ref_frames = ref.frames.to(dev)
+        out = torch.where(out >= 0, ref_frames[out.clamp(min=0)], out)
+        if ranked is not None:
+            ranked = torch.where(ranked >= 0, ref_frames[ranked.clamp(min=0)], ranked)
     speed = None
     if match.speed is not None:
         # steps per frame on each side turn a speed in steps into one in frames
-        q_rate = _steps_per_frame(query).to(dev)
-        r_rate = _steps_per_frame(ref).to(dev)
-        speed = match.speed[steps] * q_rate / r_rate[out.clamp(min=0)].clamp_min(1e-3)
+        speed = match.speed[steps] * _steps_per_frame(query).to(dev)
+        if ref is not None:
+            speed = speed / _steps_per_frame(ref).to(dev)[out.clamp(min=0)].clamp_min(1e-3)
         speed = torch.where(out >= 0, speed, torch.full_like(speed, float("nan")))
     return Match(out, match.cost[steps], ranked, speed)
 

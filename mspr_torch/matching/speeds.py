@@ -24,7 +24,7 @@ import numpy as np
 import torch
 
 from mspr_torch.match import Match
-from mspr_torch.matching.resample import ResampledTraverse, resample_by_distance
+from mspr_torch.matching.resample import ResampledTraverse, match_to_frames, resample_by_distance
 
 WHEN = ("auto", "always", "never")
 
@@ -177,15 +177,13 @@ def steps_to_frames(match: Match, steps: ResampledTraverse, speed: float | torch
     resampled. The reported speed is ``speed`` (a constant, or (Q,) per query frame)
     times the step match's own (1 for equal-speed matching).
     """
-    dev = match.index.device
-    at = steps.step_of_frame.to(dev)
-    index, cost = match.index[at], match.cost[at]
-    ranked = None if match.ranked is None else match.ranked[at]
-    own = torch.ones_like(cost, dtype=torch.float64) if match.speed is None else match.speed[at]
+    mapped = match_to_frames(Match(match.index, match.cost, match.ranked), steps, None)
+    at = steps.step_of_frame.to(match.index.device)
+    own = torch.ones_like(mapped.cost, dtype=torch.float64) if match.speed is None else match.speed[at]
     if isinstance(speed, torch.Tensor):
         speed = speed.to(own.device, own.dtype)
-    speed_t = torch.where(index >= 0, own * speed, torch.full_like(own, float("nan")))
-    return Match(index, cost, ranked, speed_t)
+    speed_t = torch.where(mapped.index >= 0, own * speed, torch.full_like(own, float("nan")))
+    return Match(mapped.index, mapped.cost, mapped.ranked, speed_t)
 
 
 def best_per_frame(matches: Sequence[Match], smoothing_frames: int = 1) -> tuple[Match, torch.Tensor]:

@@ -51,13 +51,7 @@ class MethodInputs:
         euclidean: the same windows on the PCA features (one identity "head").
         resampled: (query, reference) distance resampling, or None (frames as they are).
         device: where matching runs.
-        speeds: the speed hypotheses sequence methods try, 1.0 first; ``(1.0,)`` when
-            speed search is off.
-        speed_smoothing: frames of the causal mean of costs that picks each frame's
-            speed (:func:`~mspr_torch.matching.best_per_frame`).
-        speed_profile_frames: frames of the running median that turns the picked
-            speeds into a profile to match along once more (0: no refinement).
-        refine_factors: relative speeds around that profile, 1.0 first.
+        speed: the speed search sequence methods run, or None (equal speed only).
     """
 
     pair: RoutePair
@@ -69,10 +63,27 @@ class MethodInputs:
     euclidean: tuple[ScaleEmbeddings, ...]
     resampled: tuple[ResampledTraverse, ResampledTraverse] | None
     device: torch.device
-    speeds: tuple[float, ...] = (1.0,)
-    speed_smoothing: int = 1
-    speed_profile_frames: int = 0
-    refine_factors: tuple[float, ...] = (1.0,)
+    speed: SpeedSearch | None = None
+
+    @property
+    def speeds(self) -> tuple[float, ...]:
+        """The speed hypotheses, 1.0 first; ``(1.0,)`` without speed search."""
+        return (1.0,) if self.speed is None else self.speed.speeds
+
+    @property
+    def speed_smoothing(self) -> int:
+        """Frames of the causal cost mean that picks each frame's speed."""
+        return 1 if self.speed is None else self.speed.smoothing_frames
+
+    @property
+    def speed_profile_frames(self) -> int:
+        """Frames of the speed profile's running median; 0: no refinement (nor on distance steps)."""
+        return 0 if self.speed is None or self.resampled is not None else self.speed.profile_frames
+
+    @property
+    def refine_factors(self) -> tuple[float, ...]:
+        """Relative speeds around the profile, 1.0 first."""
+        return (1.0,) if self.speed is None else self.speed.refine_factors
 
     @property
     def index_space(self) -> str:
@@ -222,27 +233,21 @@ def build_inputs(
             for s, w in zip([s.size for s in bank.scales], sizes) if w in fits
         )
     euclidean = tuple(ScaleEmbeddings(s.size, q_seq, r_seq) for s in learned)
-    speeds: tuple[float, ...] = (1.0,)
-    smoothing, profile, factors = 1, 0, (1.0,)
-    if speed_search is not None and not speed_search.active(resampled is not None, len(q_seq), max(fits)):
-        if speed_search.active(resampled is not None):
+    active = None
+    if speed_search is not None and speed_search.active(resampled is not None):
+        if not speed_search.active(resampled is not None, len(q_seq), max(fits)):
             log.info("speed search off: %d query frames are too few for speeds down to %.2f with %d-frame "
                      "windows (speed_search.min_windows=%g; when=always forces it)",
                      len(q_seq), min(speed_search.speeds), max(fits), speed_search.min_windows)
-    elif speed_search is not None:
-        short = speed_search.check_fits(len(q_seq), fits)
-        if short:
-            log.warning("under speeds %s the query is shorter than the longest window (%d): "
-                        "those hypotheses use the scales that fit", [round(v, 2) for v in short], max(fits))
-        speeds, smoothing = speed_search.speeds, speed_search.smoothing_frames
-        profile = speed_search.profile_frames if resampled is None else 0
-        factors = speed_search.refine_factors
-        log.info("speed hypotheses %s (reference frames per query frame)",
-                 ", ".join(f"{v:.2f}" for v in speeds))
-    return MethodInputs(
-        pair, query, reference, bank, matcher, learned, euclidean, resampled, device, speeds, smoothing,
-        profile, factors,
-    )
+        else:
+            active = speed_search
+            short = speed_search.check_fits(len(q_seq), fits)
+            if short:
+                log.warning("under speeds %s the query is shorter than the longest window (%d): "
+                            "those hypotheses use the scales that fit", [round(v, 2) for v in short], max(fits))
+            log.info("speed hypotheses %s (reference frames per query frame)",
+                     ", ".join(f"{v:.2f}" for v in speed_search.speeds))
+    return MethodInputs(pair, query, reference, bank, matcher, learned, euclidean, resampled, device, active)
 
 
 def _window_lengths(
