@@ -9,3 +9,4 @@ reference_positions: null # CSV with header x,y (metres) or lat,lon (degrees)
 query_positions: null
 tolerance_m: null
 ground_truth_file: null
+train_traverses: []        # image folders of more traverses of the reference's route, aligned with it, to train the heads on

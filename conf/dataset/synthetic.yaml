@@ -12,3 +12,4 @@ aliasing: 0.5                 # fraction of the route made of repeated look-alik
 appearance_change: 1.0        # day -> dusk strength, 0..1
 tolerance_m: 3.0              # ground-truth radius: +-3 reference frames
 name: synthetic
+train_conditions: []          # dusk strengths of more reference-path traverses to train the heads on, e.g. [0.5]

@@ -1,32 +1,43 @@
-# How the LMNN Mahalanobis heads are trained (one per (scale, offset) tiling, all
-# together): instantiate(cfg.heads) builds one mspr_torch.training.HeadTraining, which
-# mspr_torch.pipeline.train passes to mspr_torch.training.train_heads. A key HeadTraining (or a nested
-# object) does not take fails when it is built; keys left out take its defaults.
+# The default heads: LMNN trained for appearance change (see docs/design.md, "Heads").
+# One Mahalanobis head per (scale, offset) tiling, all together; instantiate(cfg.heads)
+# builds one mspr_torch.training.HeadTraining. The papers' setting is heads=paper, no
+# learning heads=none.
+#  - every reference frame is also rendered under `augment.views` random conditions
+#    (light, contrast, blur, noise, night, haze, small shifts); dataset.train_traverses
+#    adds real traverses of the route under other conditions;
+#  - anchors are the frames of every view, targets and impostors the original reference
+#    frames: a frame seen under another condition must find its own place field;
+#  - validation is the same task on the held-out 20 % (their other views against the
+#    training frames), and picks per head how far to shrink back toward Euclidean.
 _target_: mspr_torch.training.HeadTraining
 out_dim: null          # null: square L (E = P); an int E < P: low-rank heads
+augment:
+  _target_: mspr_torch.data.augment.ConditionAugment
+  views: 2             # renderings per reference frame (features cached like the frames')
+  seed: 0
+  strength: 1.0        # 0..1, scales every change below toward none
+  probability: 0.5     # chance of each photometric change per (view, frame)
 loss:
   _target_: mspr_torch.heads.LMNNLoss
-  k_targets: 3         # target neighbours: nearest same-field frames in the input space
-  margin: 1.0          # hinge margin, squared-distance units of the (PCA) features
-  push_weight: 0.5     # mu: pull weighted (1 - mu), push mu (Weinberger et al. 2005)
-  max_chunk_elements: 16777216   # size of one (H, anchors, N) block of the impostor search
-  # Active set (Weinberger & Saul 2009): impostors within (1 + slack)(max_j d(i,j) + margin),
-  # searched densely on the current metric as `refresh` says; steps use only these.
-  # Exact while no active impostor is missed (logged: train/impostors_missed*). null: dense every step.
-  max_candidates: 64   # cap K per (head, frame); steps cost what the rows hold (-1 padding is dropped)
-  candidate_slack: 0.5 # relative extra radius (covers distances scaling by up to sqrt(1.5) between searches)
+  k_targets: 3         # target neighbours: nearest original frames of the same field
+  margin: 1.0
+  push_weight: 0.5
+  max_chunk_elements: 16777216
+  max_candidates: 32   # impostors kept per (head, frame): the K nearest original frames of other fields
+  candidate_slack: 0.5 # unused by the nearest search
+  search: nearest      # one topk per block (logged: train/candidate_overflow)
 refresh:
   _target_: mspr_torch.training.RefreshSchedule
-  every: 1             # epochs between dense searches (the first interval when tolerance is set)
-  tolerance: 0.001     # adapt: double the interval while the replaced set missed <= 0.1 % of active
-                       # terms, halve it otherwise (logged: train/refresh_every); null: fixed interval
-  max_every: 8         # longest adapted interval, epochs
+  every: 1             # epochs between impostor searches
+  tolerance: null
+  max_every: 8
 optimizer:
   _target_: torch.optim.Adam
-  _partial_: true      # params come from the head bank
+  _partial_: true
   lr: 0.01
-batch_size: 256        # anchor frames per step (several steps per epoch even on short routes); null: full batch
-val_every: 5           # every 5th reference frame held out (20 %) for early stopping
-val_knn_k: 1           # validation: k-NN place-field accuracy of held-out frames
-patience: 5            # epochs without val/knn_acc improvement before stopping
+batch_size: 512
+val_every: 5           # every 5th reference frame held out (20 %), with its views
+val_knn_k: 1
+shrinkage: [0.0, 0.25, 0.5, 0.75, 1.0]   # per head, chosen on validation; 0 is Euclidean
+patience: 3
 min_delta: 0.0

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import logging
 from pathlib import Path
+from typing import Sequence
 
 import numpy as np
 import torch
@@ -47,6 +48,7 @@ def load_gardens_point(
     query: str = "day_right",
     tolerance_frames: int = 2,
     name: str = "gardens_point",
+    train_traverses: Sequence[str] = (),
 ) -> RoutePair:
     """GardensPoint Walking (Glover 2014): three frame-aligned 200-frame traverses.
 
@@ -55,21 +57,27 @@ def load_gardens_point(
             (``ImageNNN.jpg``), e.g. ``.../GardensPointWalking``.
         reference: traverse name for the reference. query: traverse name for the query.
         tolerance_frames: ground-truth tolerance (±frames); 2 is the usual choice.
+        train_traverses: more traverses to train the heads on beside the reference (all
+            are frame-aligned), e.g. ``["day_right"]`` with the night query; never the query.
 
     Returns:
         The pair with a frame-tolerance ground truth.
     """
     root = check_data_dir(data_dir, name)
     routes = {}
-    for role, traverse in (("reference", reference), ("query", query)):
+    extra = [(f"train_traverses[{i}]", t) for i, t in enumerate(train_traverses)]
+    for role, traverse in (("reference", reference), ("query", query), *extra):
         if traverse not in GARDENS_POINT_TRAVERSES:
             raise ValueError(
                 f"unknown GardensPoint traverse {traverse!r} for dataset.{role}; "
                 f"valid: {', '.join(GARDENS_POINT_TRAVERSES)}"
             )
+        if role != "query" and traverse == query:
+            raise ValueError(f"dataset.{role}={traverse!r} is the query traverse; pick another")
         routes[role] = Route(name=traverse, frames=list_images(root / traverse))
     gt = frame_tolerance_mask(len(routes["query"]), len(routes["reference"]), tolerance_frames)
-    return RoutePair(name, routes["reference"], routes["query"], gt, {"frames": tolerance_frames})
+    return RoutePair(name, routes["reference"], routes["query"], gt, {"frames": tolerance_frames},
+                     training=tuple(routes[role] for role, _ in extra))
 
 
 def load_corridor(
@@ -110,6 +118,7 @@ def load_folders(
     tolerance_m: float | None = None,
     ground_truth_file: str | Path | None = None,
     name: str = "folders",
+    train_traverses: Sequence[str | Path] = (),
 ) -> RoutePair:
     """Any two image folders: how a user brings a new route.
 
@@ -126,6 +135,8 @@ def load_folders(
             (metres) or ``lat,lon`` (degrees, projected with a shared origin).
         tolerance_m: metre tolerance (needed with positions).
         ground_truth_file: optional ``.npy`` of ``[query_index, [reference indices]]`` rows.
+        train_traverses: image folders of more traverses of the reference's route, aligned
+            frame by frame with it (same count, sorted order), to train the heads on.
     """
     ref_files = list_images(reference_dir)
     qry_files = list_images(query_dir)
@@ -154,6 +165,11 @@ def load_folders(
         )
     ref = Route(name=Path(reference_dir).name, frames=ref_files, positions_m=ref_pos)
     qry = Route(name=Path(query_dir).name, frames=qry_files, positions_m=qry_pos)
+    training = []
+    for i, folder in enumerate(train_traverses):
+        if Path(folder).resolve() == Path(query_dir).resolve():
+            raise ValueError(f"dataset.train_traverses[{i}]={folder} is the query folder; pick another")
+        training.append(Route(name=Path(folder).name, frames=list_images(folder)))
 
     if ground_truth_file is not None:
         gt = load_vpr_bench_mask(ground_truth_file, len(qry), len(ref))
@@ -168,7 +184,7 @@ def load_folders(
             raise ValueError("no positions and no ground-truth file: set dataset.tolerance_frames")
         gt = frame_tolerance_mask(len(qry), len(ref), tolerance_frames)
         tol = {"frames": int(tolerance_frames)}
-    return RoutePair(name, ref, qry, gt, tol)
+    return RoutePair(name, ref, qry, gt, tol, training=tuple(training))
 
 
 def _read_position_pair(

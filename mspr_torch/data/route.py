@@ -135,6 +135,9 @@ class RoutePair:
         query: the query traverse (Q frames).
         ground_truth: (Q, R) bool tensor; True where reference frame r is a correct match for q.
         tolerance: how the ground truth was made, e.g. ``{"frames": 2}`` or ``{"metres": 40.0}``.
+        training: other traverses of the reference's route (R frames each, frame i at
+            the reference's place i), used only to train the heads under more than one
+            condition (``dataset.train_traverses``). Never the query.
     """
 
     name: str
@@ -142,8 +145,22 @@ class RoutePair:
     query: Route
     ground_truth: torch.Tensor
     tolerance: dict = field(default_factory=dict)
+    training: tuple[Route, ...] = ()
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, "training", tuple(self.training))
+        for route in self.training:
+            if len(route) != len(self.reference):
+                raise ValueError(
+                    f"{self.name}: training traverse {route.name!r} has {len(route)} frames, the "
+                    f"reference {self.reference.name!r} has {len(self.reference)}; training traverses "
+                    f"must be aligned frame by frame with the reference"
+                )
+            if route is self.query or (route.is_files and self.query.is_files and route.frames == self.query.frames):
+                raise ValueError(
+                    f"{self.name}: training traverse {route.name!r} is the query traverse; the query "
+                    f"must never be used for training"
+                )
         expected = (len(self.query), len(self.reference))
         gt = self.ground_truth
         if not isinstance(gt, torch.Tensor) or gt.dtype != torch.bool or tuple(gt.shape) != expected:
@@ -166,6 +183,7 @@ class RoutePair:
             "n_reference": len(self.reference),
             "n_query": len(self.query),
             "tolerance": dict(self.tolerance),
+            "training": [r.name for r in self.training],
         }
 
 

@@ -264,7 +264,7 @@ def with_query_frames(
     query = _take(pair.query, idx, name=pair.query.name if name is None else name,
                   drop_distance=drop_distance)
     gt = pair.ground_truth[torch.from_numpy(idx)].clone()  # (K, R)
-    return RoutePair(pair.name, pair.reference, query, gt, dict(pair.tolerance))
+    return RoutePair(pair.name, pair.reference, query, gt, dict(pair.tolerance), training=pair.training)
 
 
 def speed_variant(
@@ -303,7 +303,8 @@ def speed_variant(
         odometry_m=variant.query.odometry_m,
     )
     return RoutePair(
-        variant.name, variant.reference, query, variant.ground_truth, variant.tolerance
+        variant.name, variant.reference, query, variant.ground_truth, variant.tolerance,
+        training=variant.training,
     )
 
 
@@ -330,8 +331,13 @@ def truncate_pair(pair: RoutePair, max_frames: int) -> RoutePair:
             name = f"{route.name}[:{int(max_frames)}]"
             routes.append(_take(route, idx, name=name, drop_distance=False))
     ref, qry = routes
+    training = tuple(
+        r if len(r) <= max_frames
+        else _take(r, np.arange(int(max_frames)), name=f"{r.name}[:{int(max_frames)}]", drop_distance=False)
+        for r in pair.training
+    )
     gt = pair.ground_truth[: len(qry), : len(ref)].clone()  # (Q', R')
-    return RoutePair(pair.name, ref, qry, gt, dict(pair.tolerance))
+    return RoutePair(pair.name, ref, qry, gt, dict(pair.tolerance), training=training)
 
 
 def load_speed_variant(

@@ -31,6 +31,7 @@ from mspr_torch.heads.neighbours import (
     ImpostorCandidates,
     as_batched,
     select_impostor_candidates,
+    select_nearest_impostors,
     select_target_neighbours,
 )
 
@@ -53,7 +54,16 @@ class LMNNLoss(nn.Module):
             searches densely.
         candidate_slack: relative extra radius of the candidate search: impostors with
             d(i, l) < (1 + slack) (max_j d(i, j) + margin) are kept.
+        search: how candidates are searched. ``"radius"``: every impostor within the
+            slack radius, up to the cap, with exact counts of the active terms it misses
+            (:func:`~mspr_torch.heads.neighbours.select_impostor_candidates`).
+            ``"nearest"``: the ``max_candidates`` nearest impostors, one ``topk`` per block,
+            optionally among a subset of the frames
+            (:func:`~mspr_torch.heads.neighbours.select_nearest_impostors`); many times
+            faster when most frames lie within the radius, as at the start of training.
     """
+
+    SEARCHES = ("radius", "nearest")
 
     def __init__(
         self,
@@ -63,6 +73,7 @@ class LMNNLoss(nn.Module):
         max_chunk_elements: int = DEFAULT_CHUNK_ELEMENTS,
         max_candidates: int | None = 64,
         candidate_slack: float = 0.5,
+        search: str = "radius",
     ) -> None:
         super().__init__()
         if k_targets < 1:
@@ -77,6 +88,11 @@ class LMNNLoss(nn.Module):
             raise ValueError(f"max_candidates must be >= 1 or None, got {max_candidates}")
         if candidate_slack < 0:
             raise ValueError(f"candidate_slack must be >= 0, got {candidate_slack}")
+        if search not in self.SEARCHES:
+            raise ValueError(f"search must be one of {self.SEARCHES}, got {search!r}")
+        if search == "nearest" and max_candidates is None:
+            raise ValueError("search='nearest' needs max_candidates (the K nearest impostors kept)")
+        self.search = search
         self.k_targets = int(k_targets)
         self.margin = float(margin)
         self.push_weight = float(push_weight)
@@ -95,17 +111,27 @@ class LMNNLoss(nn.Module):
         labels: torch.Tensor,
         targets: torch.Tensor,
         previous: torch.Tensor | None = None,
+        database: torch.Tensor | None = None,
     ) -> ImpostorCandidates:
-        """:func:`select_impostor_candidates` with this loss's margin, slack and cap.
+        """The impostor candidates of every (head, frame), as ``search`` says.
 
         Args:
             emb: (H, N, E) embeddings on the current metric.  labels: (H, N) long.
-            targets: (H, N, k) long.  previous: (H, N, K') candidates used until now.
+            targets: (H, N, k) long.  previous: (H, N, K') candidates used until now
+                (radius search: measures how stale they had become).
+            database: (N,) bool, the frames that may be impostors; None: all. Only the
+                nearest search takes it.
 
         Returns:
             :class:`ImpostorCandidates`; with ``max_candidates=None``, the cap is N
             (every impostor in the radius).
         """
+        if self.search == "nearest":
+            return select_nearest_impostors(
+                emb, labels, targets, self.margin, self.max_candidates, database, self.max_chunk_elements
+            )
+        if database is not None:
+            raise ValueError("an impostor database needs LMNNLoss(search='nearest')")
         cap = emb.shape[-2] if self.max_candidates is None else self.max_candidates
         return select_impostor_candidates(
             emb, labels, targets, self.margin, self.candidate_slack, cap, previous,
@@ -175,5 +201,6 @@ class LMNNLoss(nn.Module):
     def extra_repr(self) -> str:
         return (
             f"k_targets={self.k_targets}, margin={self.margin}, push_weight={self.push_weight}, "
-            f"max_candidates={self.max_candidates}, candidate_slack={self.candidate_slack}"
+            f"max_candidates={self.max_candidates}, candidate_slack={self.candidate_slack}, "
+            f"search={self.search!r}"
         )

@@ -25,6 +25,38 @@ def identity_init(out_dim: int, in_dim: int, dtype: torch.dtype | None = None) -
     return torch.eye(out_dim, in_dim, dtype=dtype)
 
 
+def shrink_toward_euclidean(L: torch.Tensor, alpha: torch.Tensor | float) -> torch.Tensor:
+    """Heads moved back toward the Euclidean metric: (1 - alpha) s I + alpha L.
+
+    ``s`` is each head's own scale, ||L||_F / sqrt(E), so that shrinking changes the
+    metric's shape, not its size (learned heads grow in scale; the matching z-scores
+    away any common scale). alpha = 1 is L unchanged, alpha = 0 the Euclidean metric
+    (on the first E coordinates when E < P).
+
+    Args:
+        L: (H, E, P) or (E, P) head matrices.
+        alpha: (H,) per head, or a scalar, each in [0, 1].
+
+    Returns:
+        A new tensor shaped like ``L``.
+    """
+    squeeze = L.ndim == 2
+    Lb = L.unsqueeze(0) if squeeze else L  # (H, E, P)
+    h, e, p = Lb.shape
+    a = torch.as_tensor(alpha, dtype=Lb.dtype, device=Lb.device).reshape(-1)
+    if a.numel() == 1:
+        a = a.expand(h)
+    if a.shape != (h,):
+        raise ValueError(f"alpha must be a scalar or ({h},), got {tuple(a.shape)}")
+    if bool(((a < 0) | (a > 1)).any()):
+        raise ValueError(f"alpha must be in [0, 1], got {a.tolist()}")
+    scale = Lb.flatten(1).norm(dim=1) / e**0.5  # (H,)
+    eye = identity_init(e, p, dtype=Lb.dtype).to(Lb.device)
+    out = (1 - a)[:, None, None] * scale[:, None, None] * eye + a[:, None, None] * Lb
+    out = torch.where((a == 1)[:, None, None], Lb, out)  # exactly L where nothing is shrunk
+    return out[0] if squeeze else out
+
+
 class MahalanobisHead(nn.Module):
     """Linear metric head: (N, P) features -> (N, E) embeddings ``x @ L.T``.
 

@@ -75,6 +75,7 @@ def select_target_neighbours(
     labels: torch.Tensor,
     k: int,
     max_chunk_elements: int = DEFAULT_CHUNK_ELEMENTS,
+    allowed: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """The k nearest same-label frames of every frame, by Euclidean distance on x.
 
@@ -87,6 +88,8 @@ def select_target_neighbours(
         labels: (N,) long place-field labels, or (H, N) for H tilings at once.
         k: number of target neighbours.
         max_chunk_elements: size of one (fields, F, F) distance block.
+        allowed: (N,) bool, the frames that may be targets (e.g. the original reference
+            frames when the others are augmented views of them); None: every frame.
 
     Returns:
         (N, k) long (or (H, N, k) for (H, N) labels): indices of the target
@@ -103,6 +106,10 @@ def select_target_neighbours(
     if n != x.shape[0]:
         raise ValueError(f"labels must have N = {x.shape[0]} columns, got {tuple(labels.shape)}")
     lab = lab.to(x.device)
+    if allowed is not None:
+        allowed = allowed.to(x.device)
+        if allowed.shape != (n,) or allowed.dtype != torch.bool:
+            raise ValueError(f"allowed must be a ({n},) bool mask, got {tuple(allowed.shape)} {allowed.dtype}")
     out = torch.full((h, n, k), -1, dtype=torch.long, device=x.device)
     frames = torch.arange(n, device=x.device)
     for hh in range(h):
@@ -124,6 +131,8 @@ def select_target_neighbours(
             d = gram_sq_dist(x[g.clamp_min(0)], x[g.clamp_min(0)])  # (B, F, F)
             d.masked_fill_((g < 0).unsqueeze(1), float("inf"))  # padding is never a target
             d.diagonal(dim1=1, dim2=2).fill_(float("inf"))  # not itself
+            if allowed is not None:
+                d.masked_fill_((~allowed[g.clamp_min(0)]).unsqueeze(1), float("inf"))
             val, ind = d.topk(kk, dim=2, largest=False)  # (B, F, kk), nearest first
             nb = g.gather(1, ind.reshape(g.shape[0], -1)).view_as(ind)  # slots -> frames
             nb[torch.isinf(val)] = -1
@@ -141,7 +150,8 @@ class ImpostorCandidates:
             largest count over all (head, frame) rows, at most ``max_candidates``.
         n_active: hinge terms (anchor, target, impostor) active on the metric of the search.
         n_missed: of those, terms whose impostor is not in ``index`` (non-zero only
-            where a row had more than ``max_candidates`` frames in its radius).
+            where a row had more than ``max_candidates`` frames in its radius); None when
+            the search did not count them (:func:`select_nearest_impostors`).
         n_missed_previous: of those, terms whose impostor was not in the previous
             candidate set (how stale it had become); None without a previous set.
         n_overflow: (head, frame) rows whose radius held more than ``max_candidates`` frames.
@@ -149,7 +159,7 @@ class ImpostorCandidates:
 
     index: torch.Tensor
     n_active: int
-    n_missed: int
+    n_missed: int | None
     n_missed_previous: int | None
     n_overflow: int
 
@@ -278,5 +288,89 @@ def select_impostor_candidates(
         n_active=n_active,
         n_missed=n_missed,
         n_missed_previous=n_missed_prev if previous is not None else None,
+        n_overflow=n_overflow,
+    )
+
+
+@torch.no_grad()
+def select_nearest_impostors(
+    emb: torch.Tensor,
+    labels: torch.Tensor,
+    targets: torch.Tensor,
+    margin: float,
+    max_candidates: int,
+    database: torch.Tensor | None = None,
+    max_chunk_elements: int = DEFAULT_CHUNK_ELEMENTS,
+) -> ImpostorCandidates:
+    """The ``max_candidates`` nearest impostors of every (head, frame), among ``database`` frames.
+
+    A fixed-size alternative to :func:`select_impostor_candidates` for large training
+    sets: one (H, A, D) distance block and one ``topk`` per chunk of anchors, with no
+    radius bookkeeping. The hinge terms it keeps are exact for a row whose K-th
+    candidate lies outside the radius max_j d(i, j) + margin; the rows where it does
+    not are counted in ``n_overflow`` (their farthest active impostors are dropped,
+    as when the cap of the radius search is hit). ``n_missed`` is not counted (None).
+
+    Args:
+        emb: (H, N, E) embeddings on the current metric.  labels: (H, N) long.
+        targets: (H, N, k) long target neighbours, -1 padded.
+        margin: hinge margin of the loss (for ``n_active`` and ``n_overflow``).
+        max_candidates: K per (head, frame).
+        database: (N,) bool, the frames that may be impostors (e.g. the original
+            reference frames, with augmented views only as anchors); None: all frames.
+        max_chunk_elements: size of one (H, A, D) distance block.
+
+    Returns:
+        :class:`ImpostorCandidates` with (H, N, K) ``index`` (-1 where a frame has fewer
+        than K impostors, or no valid target).
+    """
+    if max_candidates < 1:
+        raise ValueError(f"max_candidates must be >= 1, got {max_candidates}")
+    emb, labels, targets, squeeze = as_batched(emb, labels, targets)
+    if targets is None:
+        raise ValueError("targets must be given")
+    dev = emb.device
+    emb = emb.detach()
+    if emb.dtype not in (torch.float32, torch.float64):
+        emb = emb.float()
+    labels, targets = labels.to(dev), targets.to(dev)
+    h, n, _ = emb.shape
+    db = torch.arange(n, device=dev) if database is None else database.to(dev).nonzero().squeeze(1)
+    if database is not None and database.shape != (n,):
+        raise ValueError(f"database must be an ({n},) bool mask, got {tuple(database.shape)}")
+    kk = min(max_candidates, db.numel())
+    inf = float("inf")
+    out = torch.full((h, n, kk), -1, dtype=torch.long, device=dev)
+    n_active, n_overflow = 0, 0
+    sq = (emb * emb).sum(-1)  # (H, N)
+    db_emb_t = emb[:, db].transpose(1, 2)  # (H, E, D)
+    db_lab = labels[:, db]  # (H, D)
+    chunk = max(1, max_chunk_elements // max(1, h * db.numel()))
+    for start in range(0, n, chunk):
+        ac = torch.arange(start, min(n, start + chunk), device=dev)  # (A,)
+        sq_a = sq[:, ac]  # (H, A)
+        d = torch.baddbmm(sq[:, None, db], emb[:, ac], db_emb_t, alpha=-2.0)  # (H, A, D), minus |e_i|^2
+        tgt = targets[:, ac]  # (H, A, k)
+        valid = tgt >= 0
+        e_t = emb.gather(1, tgt.clamp_min(0).reshape(h, -1, 1).expand(-1, -1, emb.shape[-1]))
+        d_t = ((emb[:, ac].unsqueeze(2) - e_t.view(h, ac.numel(), -1, emb.shape[-1])) ** 2).sum(-1)
+        d_t = torch.where(valid, d_t, d_t.new_tensor(-inf))  # (H, A, k); invalid: no hinge
+        d.masked_fill_(labels[:, ac, None] == db_lab[:, None, :], inf)  # only impostors
+        val, pos = d.topk(kk, dim=2, largest=False)  # (H, A, K), nearest first
+        val = val + sq_a.unsqueeze(-1)
+        idx = db[pos]
+        has_target = valid.any(-1, keepdim=True)  # (H, A, 1)
+        idx = torch.where(torch.isfinite(val) & has_target, idx, idx.new_tensor(-1))
+        out[:, ac] = idx
+        thr = (d_t + margin).unsqueeze(2)  # (H, A, 1, k)
+        act = (val.unsqueeze(-1) < thr) & (idx >= 0).unsqueeze(-1)  # (H, A, K, k)
+        n_active += int(act.sum())
+        radius = d_t.amax(-1) + margin  # (H, A)
+        n_overflow += int(((val[..., -1] < radius) & (idx[..., -1] >= 0)).sum())
+    return ImpostorCandidates(
+        index=out[0] if squeeze else out.contiguous(),
+        n_active=n_active,
+        n_missed=None,
+        n_missed_previous=None,
         n_overflow=n_overflow,
     )

@@ -29,6 +29,7 @@ from mspr_torch.pipeline.stages import (
     run_info,
     tilings_for,
     trainer_kwargs,
+    training_views,
 )
 from mspr_torch.report import export_run
 from mspr_torch.training import load_head_checkpoint, train_heads
@@ -63,11 +64,13 @@ def train(cfg: DictConfig) -> float:
 
     scales = instantiate(cfg.scales.scales)
     tilings = tilings_for(cfg, scales, pair)
-    heads_cfg = cfg.heads
+    settings = instantiate(cfg.heads)
+    views = training_views(cfg, pair, feats, settings, device)
     bank = train_heads(
         feats.reference.to(device),
         tilings,
-        instantiate(heads_cfg),
+        settings,
+        views=None if views is None else views.to(device),
         output_dir=out / "heads",
         trainer=trainer_kwargs(cfg, device),
         seed=int(cfg.seed),

@@ -14,6 +14,7 @@ import torch
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 
+from mspr_torch.data.augment import augmented_views
 from mspr_torch.data.route import RoutePair
 from mspr_torch.eval.suite import RunEvaluation, evaluate_run
 from mspr_torch.features.extract import extract_features
@@ -21,6 +22,7 @@ from mspr_torch.features.pca import PCA
 from mspr_torch.heads import HeadBank
 from mspr_torch.methods import build_inputs, run_methods
 from mspr_torch.scales import Tiling, build_tilings
+from mspr_torch.training import HeadTraining
 
 
 def resolve_device(name: str) -> torch.device:
@@ -74,6 +76,40 @@ def compute_features(
         )
     pca = pca.float()
     return Features(pca(ref_raw.float()), pca(qry_raw.float()), pca, backbone.out_dim)
+
+
+def training_views(
+    cfg: DictConfig, pair: RoutePair, feats: Features, settings: HeadTraining, device: torch.device
+) -> torch.Tensor | None:
+    """The reference frames under other conditions, as PCA features, for head training.
+
+    The views are the pair's training traverses (``dataset.train_traverses``) and the
+    augmented renderings of the reference (``heads.augment``), each through the run's
+    backbone (cached) and the reference's PCA. With ``pipeline.center_per_traverse`` each
+    view is centred on the reference's mean, as matching centres each traverse. The
+    query is never among them.
+
+    Returns:
+        (V, R, P) float32, or None when there is no view or the heads are not learned.
+    """
+    if not settings.learn:
+        return None
+    routes = list(pair.training)
+    if settings.augment is not None:
+        routes += augmented_views(pair.reference, settings.augment)
+    if not routes:
+        return None
+    backbone = instantiate(cfg.features.backbone)
+    kwargs = {"batch_size": int(cfg.features.batch_size), "device": device,
+              "cache_dir": cfg.paths.get("cache_dir")}
+    ref_mean = feats.reference.mean(0, keepdim=True)
+    views = []
+    for route in routes:
+        view = feats.pca(extract_features(route, backbone, **kwargs).float())  # (R, P)
+        if bool(cfg.pipeline.center_per_traverse):
+            view = view - view.mean(0, keepdim=True) + ref_mean
+        views.append(view)
+    return torch.stack(views)
 
 
 def trainer_kwargs(cfg: DictConfig, device: torch.device) -> dict[str, Any]:

@@ -38,6 +38,7 @@ import torch
 
 from mspr_torch.heads.bank import HeadBank
 from mspr_torch.heads.lmnn import LMNNLoss
+from mspr_torch.heads.mahalanobis import shrink_toward_euclidean
 from mspr_torch.heads.neighbours import ImpostorCandidates, select_target_neighbours
 from mspr_torch.scales import Tiling
 from mspr_torch.training.refresh import RefreshSchedule
@@ -148,10 +149,12 @@ class HeadTrainer(L.LightningModule):
         val_knn_k: int = 1,
         extra_state: dict[str, Any] | None = None,
         fingerprint: str = "",
+        views: torch.Tensor | None = None,
+        shrinkage: Sequence[float] | None = None,
     ) -> None:
         super().__init__()
         self.save_hyperparameters(
-            ignore=["bank", "loss", "features", "tilings", "refresh", "optimizer", "extra_state"]
+            ignore=["bank", "loss", "features", "tilings", "refresh", "optimizer", "extra_state", "views"]
         )
         if features.ndim != 2 or features.shape[1] != bank.in_dim:
             raise ValueError(
@@ -171,13 +174,41 @@ class HeadTrainer(L.LightningModule):
         self.optimizer_factory = optimizer
         self.extra_state: dict[str, Any] = dict(extra_state or {})
         self.fingerprint = fingerprint
+        if views is not None and (views.ndim != 3 or tuple(views.shape[1:]) != tuple(features.shape)):
+            raise ValueError(
+                f"views must be (V, {r}, {features.shape[1]}) (the reference frames under V other "
+                f"conditions), got {tuple(views.shape)}"
+            )
+        if views is not None and loss.search != "nearest":
+            raise ValueError("training with views needs LMNNLoss(search='nearest') (impostors among the "
+                             f"original frames only), got search={loss.search!r}")
+        grid = (1.0,) if shrinkage is None else tuple(float(a) for a in shrinkage)
+        if not grid or any(not 0.0 <= a <= 1.0 for a in grid):
+            raise ValueError(f"shrinkage must be a non-empty list of values in [0, 1], got {shrinkage!r}")
+        self.shrinkage_grid = tuple(sorted(set(grid)))
         train_idx, val_idx = split_reference(r, val_every)
         labels = torch.stack([t.labels for t in tilings])  # (H, R)
+        all_x = features.unsqueeze(0) if views is None else torch.cat([features.unsqueeze(0), views.to(features)])
+        n_views = all_x.shape[0]  # V + 1: the reference itself is view 0
+        # Training frames, view by view: (V + 1) N_train rows. Targets and impostors are
+        # view-0 frames; every view's frames are anchors (see on_fit_start).
+        train_view = torch.arange(n_views).repeat_interleave(train_idx.numel())
+        # Held-out queries: the other views of the held-out frames when there are views
+        # (cross-condition), else the held-out frames; matched against view-0 training frames.
+        val_views = all_x[1:] if n_views > 1 else all_x
         # Inputs are not checkpointed (they are the pipeline's); they follow the module's device.
-        self.register_buffer("train_x", features[train_idx].detach().clone(), persistent=False)
-        self.register_buffer("val_x", features[val_idx].detach().clone(), persistent=False)
-        self.register_buffer("train_labels", labels[:, train_idx].clone(), persistent=False)
-        self.register_buffer("val_labels", labels[:, val_idx].clone(), persistent=False)
+        self.register_buffer("train_x", all_x[:, train_idx].reshape(-1, features.shape[1]).detach().clone(),
+                             persistent=False)
+        self.register_buffer("train_labels", labels[:, train_idx].repeat(1, n_views).clone(), persistent=False)
+        self.register_buffer("train_view", train_view, persistent=False)
+        self.register_buffer("val_x", val_views[:, val_idx].reshape(-1, features.shape[1]).detach().clone(),
+                             persistent=False)
+        self.register_buffer("val_labels", labels[:, val_idx].repeat(1, val_views.shape[0]).clone(),
+                             persistent=False)
+        # Per-head shrinkage toward the Euclidean metric chosen on the held-out queries
+        # (checkpointed: the heads of a checkpoint are the shrunk ones, see load_head_checkpoint).
+        self.register_buffer("shrink_alpha", torch.ones(bank.n_heads))
+        self.n_views = n_views
         self.register_buffer("targets", torch.empty(0, dtype=torch.long), persistent=False)
         self.register_buffer("candidates", torch.empty(0, dtype=torch.long), persistent=False)
         self._candidate_epoch = -1  # epoch of the latest candidate search
@@ -187,16 +218,24 @@ class HeadTrainer(L.LightningModule):
 
     @property
     def n_train(self) -> int:
-        """Number of training (anchor) frames."""
+        """Number of training (anchor) frames, all views."""
         return self.train_x.shape[0]
 
+    @property
+    def database(self) -> torch.Tensor | None:
+        """(N,) bool: training frames that may be targets and impostors (view 0); None: all."""
+        return None if self.n_views == 1 else self.train_view.eq(0)
+
     def on_fit_start(self) -> None:
-        # Target neighbours are fixed once, in the input space (Euclidean on features).
-        self.targets = select_target_neighbours(self.train_x, self.train_labels, self.loss.k_targets)
+        # Target neighbours are fixed once, in the input space (Euclidean on features):
+        # with views, the nearest original frames of the same field (cross-condition pairs).
+        self.targets = select_target_neighbours(self.train_x, self.train_labels, self.loss.k_targets,
+                                                allowed=self.database)
         if self._candidate_L is not None:  # resumed: the set in use when the checkpoint was written
             with torch.no_grad():
                 emb = torch.einsum("np,hep->hne", self.train_x, self._candidate_L.to(self.train_x))
-            self._set_candidates(self.loss.find_candidates(emb, self.train_labels, self.targets),
+            self._set_candidates(self.loss.find_candidates(emb, self.train_labels, self.targets,
+                                                           database=self.database),
                                  self._candidate_epoch, log_it=False)
         if self.global_step == 0:
             acc = self.heldout_accuracy()
@@ -233,12 +272,14 @@ class HeadTrainer(L.LightningModule):
         self._refresh_interval = self.refresh.next_interval(self._refresh_interval, found)
         active = max(1, found.n_active)
         stats = {"train/candidates": float(found.index.shape[-1]),
-                 "train/impostors_missed": found.n_missed / active,
+                 "train/candidate_overflow": found.n_overflow / max(1, found.index.shape[0] * found.index.shape[1]),
                  "train/refresh_every": float(self.refresh_interval)}
+        if found.n_missed is not None:
+            stats["train/impostors_missed"] = found.n_missed / active
         if found.n_missed_previous is not None:
             stats["train/impostors_missed_previous"] = found.n_missed_previous / active
         self.log_dict(stats, on_step=False, on_epoch=True, batch_size=1)
-        log.info("epoch %d: impostor candidates K=%d, %d active hinge terms, missed %d (cap hit "
+        log.info("epoch %d: impostor candidates K=%d, %d active hinge terms, missed %s (cap hit "
                  "in %d rows), missed by the previous set %s; next search in %d epochs", epoch,
                  found.index.shape[-1], found.n_active, found.n_missed, found.n_overflow,
                  found.n_missed_previous, self.refresh_interval)
@@ -247,23 +288,45 @@ class HeadTrainer(L.LightningModule):
         if self.uses_candidates and self._refresh_due(self.current_epoch):
             previous = self.candidates if self.candidates.numel() else None
             found = self.loss.find_candidates(self._train_embedding(), self.train_labels, self.targets,
-                                              previous=previous)
+                                              previous=previous, database=self.database)
             self._set_candidates(found, self.current_epoch)
         self._train_emb_cache = None
 
-    def heldout_accuracy(self) -> torch.Tensor:
-        """(H,) k-NN accuracy of the held-out frames under the current metrics."""
+    def heldout_accuracy(self, *, choose_shrinkage: bool = False) -> torch.Tensor:
+        """(H,) k-NN accuracy of the held-out queries against the view-0 training frames.
+
+        Args:
+            choose_shrinkage: also try every shrinkage of the grid toward the Euclidean
+                metric, keep each head's best in ``shrink_alpha`` (ties: the smaller
+                shrinkage, i.e. the metric nearer Euclidean) and return its accuracy.
+                False: the accuracy of the metrics as trained (alpha 1).
+        """
         with torch.no_grad():
             train_emb = self.bank.embed(self.train_x)
             if self.uses_candidates and self._refresh_due(self.current_epoch + 1):
                 self._train_emb_cache = (self.global_step, train_emb)  # reused by the next search
-            return knn_accuracy(
-                self.bank.embed(self.val_x),
-                train_emb,
-                self.val_labels,
-                self.train_labels,
-                k=self.hparams.val_knn_k,
-            )
+            db = self.database
+            db_labels = self.train_labels if db is None else self.train_labels[:, db]
+            grid = self.shrinkage_grid if choose_shrinkage else (1.0,)
+            best = best_alpha = None
+            for alpha in grid:
+                if alpha == 1.0:
+                    db_emb = train_emb if db is None else train_emb[:, db]
+                    val_emb = self.bank.embed(self.val_x)
+                else:
+                    L = shrink_toward_euclidean(self.bank.L.detach(), alpha).to(self.val_x)
+                    db_emb = torch.einsum("np,hep->hne", self.train_x if db is None else self.train_x[db], L)
+                    val_emb = torch.einsum("np,hep->hne", self.val_x, L)
+                acc = knn_accuracy(val_emb, db_emb, self.val_labels, db_labels, k=self.hparams.val_knn_k)
+                if best is None:
+                    best, best_alpha = acc, torch.full_like(acc, alpha)
+                else:
+                    better = acc > best  # grid ascending: ties keep the smaller shrinkage
+                    best = torch.where(better, acc, best)
+                    best_alpha = torch.where(better, torch.full_like(acc, alpha), best_alpha)
+            if choose_shrinkage:
+                self.shrink_alpha.copy_(best_alpha.to(self.shrink_alpha))
+            return best
 
     def training_step(self, batch: Any, batch_idx: int) -> torch.Tensor:
         anchors = batch[0] if isinstance(batch, (list, tuple)) else batch  # (A,) training-frame indices
@@ -275,8 +338,10 @@ class HeadTrainer(L.LightningModule):
         return loss
 
     def validation_step(self, batch: Any, batch_idx: int) -> None:
-        acc = self.heldout_accuracy()
+        acc = self.heldout_accuracy(choose_shrinkage=True)
         self.log("val/knn_acc", acc.mean(), prog_bar=True, batch_size=1)
+        if len(self.shrinkage_grid) > 1:
+            self.log("val/shrinkage", self.shrink_alpha.mean(), batch_size=1)
         for key, a in zip(self.bank.keys, acc):
             self.log(f"val/knn_acc/{key}", a, batch_size=1)
 
@@ -299,6 +364,8 @@ class HeadTrainer(L.LightningModule):
             "labels": torch.stack([t.labels for t in self.tilings]).cpu(),  # (H, R)
             "loss": {"class": type(self.loss).__name__, **_loss_hparams(self.loss)},
             "refresh": asdict(self.refresh),
+            "shrinkage_grid": list(self.shrinkage_grid),
+            "views": self.n_views,
             "fingerprint": self.fingerprint,
             "extra_state": self.extra_state,
         }

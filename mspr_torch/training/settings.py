@@ -16,6 +16,7 @@ from typing import Any, Callable, Iterable
 
 import torch
 
+from mspr_torch.data.augment import ConditionAugment
 from mspr_torch.heads.lmnn import LMNNLoss
 from mspr_torch.training.refresh import RefreshSchedule
 
@@ -44,6 +45,15 @@ class HeadTraining:
         val_knn_k: k of the held-out k-NN place-field accuracy (``val/knn_acc``).
         patience: epochs without improvement of ``val/knn_acc`` before stopping.
         min_delta: smallest accuracy gain counted as an improvement.
+        learn: False: no training, every head is the Euclidean metric (``heads=none``).
+        augment: renders every reference frame under ``augment.views`` random changes
+            of condition; the heads then learn to match each view to the original
+            frames of its place field, and validation asks the held-out frames' views
+            to find their field (see :mod:`mspr_torch.training.module`). None: the
+            reference frames only (the papers' setting).
+        shrinkage: grid of alpha in [0, 1]: at each validation every head is also tried
+            shrunk toward the Euclidean metric, (1 - alpha) s I + alpha L, and keeps the
+            best alpha (ties: the smallest). None: the heads as trained (alpha 1).
     """
 
     out_dim: int | None = None
@@ -55,8 +65,17 @@ class HeadTraining:
     val_knn_k: int = 1
     patience: int = 5
     min_delta: float = 0.0
+    learn: bool = True
+    augment: ConditionAugment | None = None
+    shrinkage: tuple[float, ...] | None = None
 
     def __post_init__(self) -> None:
+        if self.shrinkage is not None:
+            object.__setattr__(self, "shrinkage", tuple(float(a) for a in self.shrinkage))
+            if not self.shrinkage or any(not 0.0 <= a <= 1.0 for a in self.shrinkage):
+                raise ValueError(f"shrinkage must be a non-empty list of values in [0, 1], got {list(self.shrinkage)}")
+        if self.augment is not None and not isinstance(self.augment, ConditionAugment):
+            raise ValueError(f"augment must be a ConditionAugment or None, got {type(self.augment).__name__}")
         if self.out_dim is not None and self.out_dim < 1:
             raise ValueError(f"out_dim must be >= 1 or None, got {self.out_dim}")
         if not isinstance(self.loss, LMNNLoss):
@@ -88,6 +107,9 @@ class HeadTraining:
             "val_knn_k": self.val_knn_k,
             "patience": self.patience,
             "min_delta": self.min_delta,
+            "learn": self.learn,
+            "augment": None if self.augment is None else self.augment.config(),
+            "shrinkage": None if self.shrinkage is None else list(self.shrinkage),
         }
 
 

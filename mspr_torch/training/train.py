@@ -22,6 +22,7 @@ defaults plus :data:`TRAINER_BASE`, the settings this training relies on.
 from __future__ import annotations
 
 import hashlib
+import io
 import json
 import logging
 import warnings
@@ -34,8 +35,9 @@ import torch
 from lightning.pytorch.callbacks import EarlyStopping, ModelCheckpoint
 from lightning.pytorch.loggers import CSVLogger
 
-from mspr_torch.files import atomic_write_json
+from mspr_torch.files import atomic_write_bytes, atomic_write_json
 from mspr_torch.heads.bank import HeadBank
+from mspr_torch.heads.mahalanobis import shrink_toward_euclidean
 from mspr_torch.scales import Scale, Tiling
 from mspr_torch.training.datamodule import AnchorDataModule
 from mspr_torch.training.module import CHECKPOINT_FORMAT, HeadTrainer
@@ -63,6 +65,8 @@ class HeadCheckpoint:
         global_step: optimizer steps done.
         hparams: the trainer's hyperparameters, the loss settings (``"loss"``) and the
             refresh schedule (``"refresh"``, empty for checkpoints written before it was stored).
+        shrinkage: (H,) each head's shrinkage toward the Euclidean metric chosen on the
+            held-out queries (1: as trained), already applied to ``bank``.
     """
 
     bank: HeadBank
@@ -71,6 +75,7 @@ class HeadCheckpoint:
     epoch: int
     global_step: int
     hparams: dict[str, Any]
+    shrinkage: torch.Tensor | None = None
 
 
 def load_head_checkpoint(
@@ -103,7 +108,11 @@ def load_head_checkpoint(
         )
     scales = [Scale(size=s["size"], offsets=s["offsets"]) for s in meta["scales"]]
     bank = HeadBank(scales, in_dim=meta["in_dim"], out_dim=meta["out_dim"])
-    bank.load_heads({"L": ckpt["state_dict"]["bank.L"]})
+    L = ckpt["state_dict"]["bank.L"]
+    alpha = ckpt["state_dict"].get("shrink_alpha")
+    if alpha is not None and bool((alpha != 1).any()):
+        L = shrink_toward_euclidean(L, alpha)  # the heads as validation chose them
+    bank.load_heads({"L": L})
     bank = bank.to(map_location).eval()
     by_size = {s.size: s for s in scales}
     tilings = []
@@ -118,6 +127,7 @@ def load_head_checkpoint(
         global_step=int(ckpt.get("global_step", -1)),
         hparams={**dict(ckpt.get("hyper_parameters", {})), "loss": meta.get("loss", {}),
                  "refresh": meta.get("refresh", {})},
+        shrinkage=None if alpha is None else alpha.cpu(),
     )
 
 
@@ -159,6 +169,7 @@ def train_heads(
     init_state: HeadBank | Mapping[str, torch.Tensor] | None = None,
     extra_state: dict[str, Any] | None = None,
     resume: bool = True,
+    views: torch.Tensor | None = None,
 ) -> HeadBank:
     """Train one LMNN Mahalanobis head per tiling, all together, and return the best.
 
@@ -178,6 +189,9 @@ def train_heads(
             :func:`load_head_checkpoint`.
         resume: reuse ``output_dir``: return a finished run with the same inputs, or
             continue a killed one from ``checkpoints/last.ckpt``. False trains afresh.
+        views: (V, R, P) the reference frames under V other conditions (augmented
+            renderings, or other traverses of the route aligned frame by frame), in the
+            same feature space; None: the reference only. Never the query traverse.
 
     Returns:
         The bank of the best checkpoint (highest held-out accuracy), in eval mode, on
@@ -196,9 +210,15 @@ def train_heads(
     done_path = output_dir / "heads_done.json"
     in_dim = ref_features.shape[1]
 
+    if views is not None and (views.ndim != 3 or tuple(views.shape[1:]) != tuple(ref_features.shape)):
+        raise ValueError(
+            f"views must be (V, R, P) = (V, {ref_features.shape[0]}, {in_dim}) like the reference "
+            f"features, got {tuple(views.shape)}"
+        )
     fingerprint = _fingerprint(ref_features, tilings, {
         **settings.describe(), "seed": seed,
         "init_state": None if init_state is None else _state_digest(init_state),
+        "views": None if views is None else _tensor_digest(views),
     })
 
     if resume and done_path.is_file():
@@ -219,7 +239,10 @@ def train_heads(
         bank, settings.loss, ref_features, tilings, refresh=settings.refresh,
         optimizer=settings.optimizer, val_every=settings.val_every, val_knn_k=settings.val_knn_k,
         extra_state=extra_state, fingerprint=fingerprint,
+        views=views if settings.learn else None, shrinkage=settings.shrinkage,
     )
+    if not settings.learn:
+        return _write_untrained(module, ckpt_dir, done_path, fingerprint, ref_features.device)
     data = AnchorDataModule(module.n_train, batch_size=settings.batch_size, seed=seed)
     checkpoint = ModelCheckpoint(
         dirpath=ckpt_dir, filename="best-{epoch:03d}", monitor=MONITOR, mode="max",
@@ -267,6 +290,26 @@ def train_heads(
         "fingerprint": fingerprint,
     })
     return load_head_bank(best, in_dim, map_location=ref_features.device)
+
+
+def _write_untrained(module: HeadTrainer, ckpt_dir: Path, done_path: Path, fingerprint: str,
+                     device: torch.device) -> HeadBank:
+    """The checkpoint of heads that are not trained (``learn=False``): the start, as it is."""
+    best = ckpt_dir / "best-epoch=000.ckpt"
+    buf = io.BytesIO()
+    torch.save({"state_dict": module.state_dict(), "mspr_heads": module.checkpoint_meta(),
+                "epoch": 0, "global_step": 0, "hyper_parameters": dict(module.hparams)}, buf)
+    atomic_write_bytes(best, buf.getvalue())
+    atomic_write_json(done_path, {"best": str(best.resolve()), "best_score": None, "epochs": 0,
+                                  "max_epochs": 0, "early_stopped": True, "global_step": 0,
+                                  "fingerprint": fingerprint})
+    log.info("heads not trained (learn=False): the Euclidean metric, in %s", best)
+    return load_head_bank(best, module.bank.in_dim, map_location=device)
+
+
+def _tensor_digest(x: torch.Tensor) -> str:
+    t = x.detach().cpu().contiguous()
+    return hashlib.sha256(f"{tuple(t.shape)}{t.dtype}".encode() + t.numpy().tobytes()).hexdigest()
 
 
 def _state_digest(state: HeadBank | Mapping[str, torch.Tensor]) -> str:

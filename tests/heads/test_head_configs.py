@@ -11,6 +11,7 @@ from hydra import compose, initialize_config_dir
 from hydra.utils import instantiate
 from omegaconf import OmegaConf
 
+from mspr_torch.data.augment import ConditionAugment
 from mspr_torch.heads import LMNNLoss
 from mspr_torch.scales import Scale
 from mspr_torch.training import HeadTraining, RefreshSchedule
@@ -18,9 +19,9 @@ from mspr_torch.training import HeadTraining, RefreshSchedule
 CONF = str(Path(__file__).resolve().parents[2] / "conf")
 
 
-def _heads_config():
+def _heads_config(name: str = "lmnn"):
     with initialize_config_dir(config_dir=CONF, version_base="1.3"):
-        return compose(config_name="heads/lmnn").heads
+        return compose(config_name=f"heads/{name}").heads
 
 
 @pytest.mark.parametrize("name,sizes", [("default", [6, 12, 24, 48, 96]),
@@ -43,9 +44,10 @@ def test_heads_and_trainer_configs():
     assert {"accelerator", "devices", "max_epochs", "precision"} <= set(trainer)
 
 
-def test_heads_config_builds_the_training_settings():
-    settings = instantiate(_heads_config())
+def test_paper_heads_config_is_the_papers_setting():
+    settings = instantiate(_heads_config("paper"))
     assert isinstance(settings, HeadTraining)
+    assert settings.learn and settings.augment is None and settings.shrinkage is None
     assert settings.out_dim is None and settings.batch_size == 256
     held_out = (settings.val_every, settings.val_knn_k, settings.patience, settings.min_delta)
     assert held_out == (5, 1, 5, 0.0)
@@ -57,6 +59,20 @@ def test_heads_config_builds_the_training_settings():
     assert isinstance(settings.optimizer, functools.partial)
     opt = settings.optimizer([torch.nn.Parameter(torch.zeros(2))])
     assert isinstance(opt, torch.optim.Adam) and opt.defaults["lr"] == 0.01
+
+
+def test_default_heads_config_trains_for_appearance_change():
+    settings = instantiate(_heads_config())
+    assert isinstance(settings, HeadTraining) and settings.learn
+    assert isinstance(settings.augment, ConditionAugment) and settings.augment.views == 2
+    assert settings.loss.search == "nearest" and settings.loss.max_candidates == 32
+    assert settings.shrinkage == (0.0, 0.25, 0.5, 0.75, 1.0)
+    assert (settings.val_every, settings.patience) == (5, 3)
+
+
+def test_none_heads_config_learns_nothing():
+    settings = instantiate(_heads_config("none"))
+    assert isinstance(settings, HeadTraining) and not settings.learn
 
 
 @pytest.mark.parametrize("node,key", [(None, "patiense"), ("loss", "margn"), ("refresh", "evrey")])

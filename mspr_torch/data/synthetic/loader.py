@@ -41,6 +41,7 @@ def load_synthetic(
     appearance_change: float = 1.0,
     tolerance_m: float = 3.0,
     name: str = "synthetic",
+    train_conditions: Sequence[float] = (),
 ) -> RoutePair:
     """Generate the demo route pair: a procedural street, day reference and dusk query.
 
@@ -61,6 +62,10 @@ def load_synthetic(
             0 leaves only sensor noise and the viewpoint/speed differences.
         tolerance_m: ground-truth radius, metres.
         name: dataset name.
+        train_conditions: dusk strengths (0..1) of more traverses of the reference's path
+            (same positions, own sensor noise), to train the heads under several conditions
+            (``RoutePair.training``); drawn from generators of their own, so that they leave
+            the reference and the query unchanged.
 
     Returns:
         RoutePair whose routes hold (N, H, W, 3) uint8 frames, positions_m (N, 2),
@@ -96,11 +101,19 @@ def load_synthetic(
     reference = _route(f"{name}_day", ref_frames, ref_pos, rng)
     query = _route(f"{name}_dusk", qry_frames, qry_pos, rng)
     gt = metre_tolerance_mask(qry_pos, ref_pos, tolerance_m)
+    training = []
+    for i, strength in enumerate(train_conditions):
+        if not 0.0 <= float(strength) <= 1.0:
+            raise ValueError(f"train_conditions[{i}] must be a dusk strength in [0, 1], got {strength}")
+        # generators of their own, so that asking for them leaves both traverses as they are
+        frames = world.render(ref_s, ref_lat, dusk(float(strength)), np.random.default_rng([seed, 1, i]))
+        training.append(_route(f"{name}_dusk{float(strength):g}_train", frames, ref_pos,
+                               np.random.default_rng([seed, 2, i])))
     log.info(
         "synthetic route %r: %d reference, %d query frames of %dx%d, %.0f m, aliasing %.2f",
         name, n_frames, n_q, height, width, route_m, aliasing,
     )
-    return RoutePair(name, reference, query, gt, {"metres": float(tolerance_m)})
+    return RoutePair(name, reference, query, gt, {"metres": float(tolerance_m)}, training=tuple(training))
 
 
 def _check_args(
