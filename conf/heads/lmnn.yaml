@@ -41,3 +41,5 @@ val_knn_k: 1
 shrinkage: [0.0, 0.25, 0.5, 0.75, 1.0]   # per head, chosen on validation; 0 is Euclidean
 patience: 3
 min_delta: 0.0
+shrinkage_by: head     # head | scale (offsets of a scale share one) | all
+anchor_views: all      # all | other (only the views' frames are anchors)

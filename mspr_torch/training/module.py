@@ -151,6 +151,8 @@ class HeadTrainer(L.LightningModule):
         fingerprint: str = "",
         views: torch.Tensor | None = None,
         shrinkage: Sequence[float] | None = None,
+        shrinkage_by: str = "head",
+        anchor_views: str = "all",
     ) -> None:
         super().__init__()
         self.save_hyperparameters(
@@ -186,6 +188,11 @@ class HeadTrainer(L.LightningModule):
         if not grid or any(not 0.0 <= a <= 1.0 for a in grid):
             raise ValueError(f"shrinkage must be a non-empty list of values in [0, 1], got {shrinkage!r}")
         self.shrinkage_grid = tuple(sorted(set(grid)))
+        if shrinkage_by not in ("head", "scale", "all"):
+            raise ValueError(f"shrinkage_by must be 'head', 'scale' or 'all', got {shrinkage_by!r}")
+        if anchor_views not in ("all", "other"):
+            raise ValueError(f"anchor_views must be 'all' or 'other', got {anchor_views!r}")
+        self.shrinkage_by = shrinkage_by
         train_idx, val_idx = split_reference(r, val_every)
         labels = torch.stack([t.labels for t in tilings])  # (H, R)
         all_x = features.unsqueeze(0) if views is None else torch.cat([features.unsqueeze(0), views.to(features)])
@@ -201,6 +208,15 @@ class HeadTrainer(L.LightningModule):
                              persistent=False)
         self.register_buffer("train_labels", labels[:, train_idx].repeat(1, n_views).clone(), persistent=False)
         self.register_buffer("train_view", train_view, persistent=False)
+        # anchors: every training frame, or (anchor_views="other", with views) only the other
+        # views' frames, so that the loss is the query's task alone: find the original frames
+        anchor_mask = train_view.ne(0) if anchor_views == "other" and n_views > 1 else torch.ones_like(train_view, dtype=torch.bool)
+        self.register_buffer("anchor_index", anchor_mask.nonzero().squeeze(1), persistent=False)
+        # heads whose shrinkage is chosen together: (H,) group ids
+        sizes = torch.tensor([t.scale.size for t in tilings], dtype=torch.float64)
+        groups = {"head": torch.arange(len(tilings)), "scale": torch.unique(sizes, return_inverse=True)[1],
+                  "all": torch.zeros(len(tilings), dtype=torch.long)}[shrinkage_by]
+        self.register_buffer("shrinkage_groups", groups, persistent=False)
         self.register_buffer("val_x", val_views[:, val_idx].reshape(-1, features.shape[1]).detach().clone(),
                              persistent=False)
         self.register_buffer("val_labels", labels[:, val_idx].repeat(1, val_views.shape[0]).clone(),
@@ -218,8 +234,13 @@ class HeadTrainer(L.LightningModule):
 
     @property
     def n_train(self) -> int:
-        """Number of training (anchor) frames, all views."""
+        """Number of training frames, all views."""
         return self.train_x.shape[0]
+
+    @property
+    def n_anchors(self) -> int:
+        """Number of anchor frames (batches index them)."""
+        return self.anchor_index.numel()
 
     @property
     def database(self) -> torch.Tensor | None:
@@ -318,18 +339,28 @@ class HeadTrainer(L.LightningModule):
                     db_emb = torch.einsum("np,hep->hne", self.train_x if db is None else self.train_x[db], L)
                     val_emb = torch.einsum("np,hep->hne", self.val_x, L)
                 acc = knn_accuracy(val_emb, db_emb, self.val_labels, db_labels, k=self.hparams.val_knn_k)
-                if best is None:
-                    best, best_alpha = acc, torch.full_like(acc, alpha)
+                if choose_shrinkage:  # heads chosen together compare their mean accuracy
+                    g = self.shrinkage_groups
+                    group_acc = torch.zeros(int(g.max()) + 1, dtype=acc.dtype, device=acc.device)
+                    group_acc.index_add_(0, g, acc)
+                    group_acc /= torch.bincount(g).to(acc)
+                    acc_choice = group_acc[g]
                 else:
-                    better = acc > best  # grid ascending: ties keep the smaller shrinkage
+                    acc_choice = acc
+                if best is None:
+                    best, best_choice, best_alpha = acc, acc_choice, torch.full_like(acc, alpha)
+                else:
+                    better = acc_choice > best_choice  # grid ascending: ties keep the smaller shrinkage
                     best = torch.where(better, acc, best)
+                    best_choice = torch.where(better, acc_choice, best_choice)
                     best_alpha = torch.where(better, torch.full_like(acc, alpha), best_alpha)
             if choose_shrinkage:
                 self.shrink_alpha.copy_(best_alpha.to(self.shrink_alpha))
             return best
 
     def training_step(self, batch: Any, batch_idx: int) -> torch.Tensor:
-        anchors = batch[0] if isinstance(batch, (list, tuple)) else batch  # (A,) training-frame indices
+        batch = batch[0] if isinstance(batch, (list, tuple)) else batch  # (A,) positions among the anchors
+        anchors = self.anchor_index[batch.to(self.anchor_index.device)]  # (A,) training-frame indices
         emb = self.bank.embed(self.train_x)  # (H, N, E)
         candidates = self.candidates if self.uses_candidates else None
         loss = self.loss(emb, self.train_labels, self.targets, anchors=anchors, candidates=candidates)

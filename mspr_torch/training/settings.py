@@ -54,6 +54,10 @@ class HeadTraining:
         shrinkage: grid of alpha in [0, 1]: at each validation every head is also tried
             shrunk toward the Euclidean metric, (1 - alpha) s I + alpha L, and keeps the
             best alpha (ties: the smallest). None: the heads as trained (alpha 1).
+        shrinkage_by: which heads share one alpha: ``"head"``, ``"scale"`` (the offsets of
+            a scale, on their mean accuracy) or ``"all"``.
+        anchor_views: with views, the anchor frames: ``"all"`` (the reference's and the
+            views') or ``"other"`` (the views' only: the loss is then the query's task).
     """
 
     out_dim: int | None = None
@@ -68,12 +72,18 @@ class HeadTraining:
     learn: bool = True
     augment: ConditionAugment | None = None
     shrinkage: tuple[float, ...] | None = None
+    shrinkage_by: str = "head"
+    anchor_views: str = "all"
 
     def __post_init__(self) -> None:
         if self.shrinkage is not None:
             object.__setattr__(self, "shrinkage", tuple(float(a) for a in self.shrinkage))
             if not self.shrinkage or any(not 0.0 <= a <= 1.0 for a in self.shrinkage):
                 raise ValueError(f"shrinkage must be a non-empty list of values in [0, 1], got {list(self.shrinkage)}")
+        if self.shrinkage_by not in ("head", "scale", "all"):
+            raise ValueError(f"shrinkage_by must be 'head', 'scale' or 'all', got {self.shrinkage_by!r}")
+        if self.anchor_views not in ("all", "other"):
+            raise ValueError(f"anchor_views must be 'all' or 'other', got {self.anchor_views!r}")
         if self.augment is not None and not isinstance(self.augment, ConditionAugment):
             raise ValueError(f"augment must be a ConditionAugment or None, got {type(self.augment).__name__}")
         if self.out_dim is not None and self.out_dim < 1:
@@ -110,6 +120,8 @@ class HeadTraining:
             "learn": self.learn,
             "augment": None if self.augment is None else self.augment.config(),
             "shrinkage": None if self.shrinkage is None else list(self.shrinkage),
+            "shrinkage_by": self.shrinkage_by,
+            "anchor_views": self.anchor_views,
         }
 
 

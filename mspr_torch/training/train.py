@@ -240,10 +240,11 @@ def train_heads(
         optimizer=settings.optimizer, val_every=settings.val_every, val_knn_k=settings.val_knn_k,
         extra_state=extra_state, fingerprint=fingerprint,
         views=views if settings.learn else None, shrinkage=settings.shrinkage,
+        shrinkage_by=settings.shrinkage_by, anchor_views=settings.anchor_views,
     )
     if not settings.learn:
         return _write_untrained(module, ckpt_dir, done_path, fingerprint, ref_features.device)
-    data = AnchorDataModule(module.n_train, batch_size=settings.batch_size, seed=seed)
+    data = AnchorDataModule(module.n_anchors, batch_size=settings.batch_size, seed=seed)
     checkpoint = ModelCheckpoint(
         dirpath=ckpt_dir, filename="best-{epoch:03d}", monitor=MONITOR, mode="max",
         save_top_k=1, auto_insert_metric_name=False,

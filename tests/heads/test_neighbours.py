@@ -2,9 +2,10 @@
 
 from __future__ import annotations
 
+import pytest
 import torch
 
-from mspr_torch.heads import select_impostor_candidates, select_target_neighbours
+from mspr_torch.heads import select_impostor_candidates, select_nearest_impostors, select_target_neighbours
 
 
 def loop_targets(x, labels, k):
@@ -102,3 +103,53 @@ def test_candidate_search_counts_capped_rows_and_staleness_like_a_loop():
     assert n_over > 0 and n_missed > 0
     assert (found.n_active, found.n_missed, found.n_missed_previous, found.n_overflow) == (
         n_active, n_missed, n_prev, n_over)
+
+
+def test_targets_only_among_allowed_frames():
+    # frames 0..9 are originals, 10..19 other views of them: targets are originals only
+    g = torch.Generator().manual_seed(3)
+    x = torch.randn(20, 4, generator=g, dtype=torch.float64)
+    labels = torch.arange(20) % 10 // 5  # two fields in each view
+    allowed = torch.arange(20) < 10
+    got = select_target_neighbours(x, labels, 2, allowed=allowed)
+    for i in range(20):
+        cands = sorted((float(((x[i] - x[j]) ** 2).sum()), j) for j in range(10)
+                       if j != i and labels[j] == labels[i])
+        assert got[i].tolist() == [j for _, j in cands[:2]]
+    with pytest.raises(ValueError, match="allowed must be"):
+        select_target_neighbours(x, labels, 2, allowed=torch.ones(19, dtype=torch.bool))
+
+
+def loop_nearest_impostors(emb, labels, targets, k_cap, database):
+    n = emb.shape[0]
+    out = torch.full((n, k_cap), -1, dtype=torch.long)
+    for i in range(n):
+        if not (targets[i] >= 0).any():
+            continue
+        cands = sorted((float(((emb[i] - emb[j]) ** 2).sum()), j) for j in range(n)
+                       if database[j] and labels[j] != labels[i])
+        for t, (_, j) in enumerate(cands[:k_cap]):
+            out[i, t] = j
+    return out
+
+
+def test_nearest_impostors_match_loop_and_count_overflow():
+    g = torch.Generator().manual_seed(5)
+    emb = torch.randn(2, 30, 3, generator=g, dtype=torch.float64)
+    labels = torch.stack([torch.arange(30) // 6, torch.arange(30) // 10])
+    database = torch.arange(30) % 3 != 2  # every third frame is only an anchor
+    x_targets = torch.stack([select_target_neighbours(emb[h], labels[h], 2, allowed=database) for h in range(2)])
+    found = select_nearest_impostors(emb, labels, x_targets, margin=1.0, max_candidates=4, database=database,
+                                     max_chunk_elements=50)  # forces chunking
+    for h in range(2):
+        assert torch.equal(found.index[h], loop_nearest_impostors(emb[h], labels[h], x_targets[h], 4, database))
+    # exact counts of the active terms among the kept candidates and of the rows cut by the cap
+    active = overflow = 0
+    for h in range(2):
+        for i in range(30):
+            d_t = [float(((emb[h, i] - emb[h, j]) ** 2).sum()) for j in x_targets[h, i] if j >= 0]
+            kept = [float(((emb[h, i] - emb[h, j]) ** 2).sum()) for j in found.index[h, i] if j >= 0]
+            active += sum(dl < dt + 1.0 for dl in kept for dt in d_t)
+            overflow += bool(d_t) and len(kept) == 4 and kept[-1] < max(d_t) + 1.0
+    assert (found.n_active, found.n_overflow, found.n_missed) == (active, overflow, None)
+    assert set(found.index[found.index >= 0].tolist()) <= set(database.nonzero().squeeze(1).tolist())
