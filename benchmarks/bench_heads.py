@@ -72,17 +72,33 @@ def main() -> None:
                     help="adapt the interval: double it while a set misses <= this fraction of active terms; "
                          "negative: fixed --refresh-every")
     ap.add_argument("--max-refresh-every", type=int, default=8)
+    ap.add_argument("--heads", choices=["lmnn", "paper"], default=None,
+                    help="train with conf/heads/<name>.yaml as the pipeline does (default scales, 20 heads; "
+                         "lmnn: 2 views per frame, a gain and noise standing in for augmented renderings); "
+                         "3,576 frames x 96-d unless given")
     args = ap.parse_args()
     logging.basicConfig(level=logging.WARNING)
 
-    n = args.frames or (960 if args.quick else 9600)
-    p = args.dim or (64 if args.quick else 300)
+    preset = args.heads is not None
+    n = args.frames or (960 if args.quick else 3576 if preset else 9600)
+    p = args.dim or (64 if args.quick else 96 if preset else 300)
     max_epochs = args.max_epochs or (3 if args.quick else 100)
     device = torch.device(args.device)
-    scales = make_scales(6, 2.0, 6, offsets=4)  # 6 .. 192 frames, 24 heads
+    scales = make_scales(6, 2.0, 5 if preset else 6, offsets=4)  # 6 .. 96 (20 heads) or 192 frames (24)
     tilings = build_tilings(scales, n_frames=n)
     x = walk_features(n, p).to(device)
     x = x / (x[1:] - x[:-1]).pow(2).sum(1).mean().sqrt()  # mean adjacent-frame sq. distance = 1
+    views = None
+    if preset:
+        from hydra.utils import instantiate
+        from omegaconf import OmegaConf
+
+        node = OmegaConf.load(Path(__file__).resolve().parent.parent / "conf" / "heads" / f"{args.heads}.yaml")
+        settings = instantiate(node)
+        if settings.augment is not None:
+            g = torch.Generator().manual_seed(1)
+            views = torch.stack([1.2 * x.cpu() + 0.5 * torch.randn(x.shape, generator=g)
+                                 for _ in range(settings.augment.views)]).to(device)
 
     tr, va = split_reference(n, 5)
     labels = torch.stack([t.labels for t in tilings]).to(device)
@@ -94,14 +110,16 @@ def main() -> None:
     acc0 = heldout(HeadBank(scales, p).to(device))
     if device.type == "cuda":
         torch.cuda.reset_peak_memory_stats(device)
-    loss = LMNNLoss(k_targets=3, max_candidates=args.max_candidates or None,
-                    candidate_slack=args.candidate_slack)
-    refresh = RefreshSchedule(every=args.refresh_every,
-                              tolerance=None if args.refresh_tolerance < 0 else args.refresh_tolerance,
-                              max_every=max(args.refresh_every, args.max_refresh_every))
-    adam = functools.partial(torch.optim.Adam, lr=args.lr)
-    settings = HeadTraining(loss=loss, refresh=refresh, optimizer=adam, batch_size=args.batch_size,
-                            patience=args.patience)
+    if not preset:
+        loss = LMNNLoss(k_targets=3, max_candidates=args.max_candidates or None,
+                        candidate_slack=args.candidate_slack)
+        refresh = RefreshSchedule(every=args.refresh_every,
+                                  tolerance=None if args.refresh_tolerance < 0 else args.refresh_tolerance,
+                                  max_every=max(args.refresh_every, args.max_refresh_every))
+        adam = functools.partial(torch.optim.Adam, lr=args.lr)
+        settings = HeadTraining(loss=loss, refresh=refresh, optimizer=adam, batch_size=args.batch_size,
+                                patience=args.patience)
+    loss = settings.loss
     # wall time of the stages other than the steps
     spent = {"target selection": 0.0, "candidate searches": 0.0, "validation k-NN": 0.0}
 
@@ -121,7 +139,7 @@ def main() -> None:
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory() as out:
         bank = train_heads(
-            x, tilings, settings, output_dir=out, resume=False,
+            x, tilings, settings, output_dir=out, resume=False, views=views,
             trainer={"accelerator": "gpu" if device.type == "cuda" else "cpu",
                      "max_epochs": max_epochs, "enable_progress_bar": False,
                      "enable_model_summary": False, "log_every_n_steps": 1,
@@ -134,7 +152,9 @@ def main() -> None:
     tracemalloc.stop()
     epochs = done["epochs"]
     print("command: python " + " ".join(sys.argv))
-    print(f"problem: {n} frames x {p}-d, {bank.n_heads} heads, batch {args.batch_size}, device {device}")
+    print(f"problem: {n} frames x {p}-d, {bank.n_heads} heads, batch {settings.batch_size}, "
+          f"views {0 if views is None else views.shape[0]}, device {device}"
+          + (f", heads={args.heads} (target on 2 CPU cores: 3,576 frames, 20 heads in <= 45 s)" if preset else ""))
     print(f"epochs: {epochs} (early stopped: {done['early_stopped']}), steps: {done['global_step']}")
     print(f"total: {total:.1f} s, per epoch: {total / max(1, epochs):.2f} s "
           f"(including validation and impostor searches)")

@@ -43,3 +43,4 @@ patience: 3
 min_delta: 0.0
 shrinkage_by: head     # head | scale (offsets of a scale share one) | all
 anchor_views: all      # all | other (only the views' frames are anchors)
+use_training_traverses: true    # dataset.train_traverses: more traverses of the route, as views

@@ -33,3 +33,4 @@ val_every: 5           # every 5th reference frame held out (20 %) for early sto
 val_knn_k: 1           # validation: k-NN place-field accuracy of held-out frames
 patience: 5            # epochs without val/knn_acc improvement before stopping
 min_delta: 0.0
+use_training_traverses: false   # the papers train on the reference traverse alone

@@ -335,9 +335,13 @@ def select_nearest_impostors(
         emb = emb.float()
     labels, targets = labels.to(dev), targets.to(dev)
     h, n, _ = emb.shape
-    db = torch.arange(n, device=dev) if database is None else database.to(dev).nonzero().squeeze(1)
     if database is not None and database.shape != (n,):
         raise ValueError(f"database must be an ({n},) bool mask, got {tuple(database.shape)}")
+    db = torch.arange(n, device=dev) if database is None else database.to(dev).nonzero().squeeze(1)
+    # Columns in a fixed random order: along a route, distances fall steadily toward the
+    # anchor's own place, and topk's scan then replaces its running K-best at nearly every
+    # column (measured 4x slower late in a 2,860-frame route). The result is the same set.
+    db = db[torch.randperm(db.numel(), generator=torch.Generator().manual_seed(0)).to(dev)]
     kk = min(max_candidates, db.numel())
     inf = float("inf")
     out = torch.full((h, n, kk), -1, dtype=torch.long, device=dev)

@@ -94,7 +94,7 @@ def training_views(
     """
     if not settings.learn:
         return None
-    routes = list(pair.training)
+    routes = list(pair.training) if settings.use_training_traverses else []
     if settings.augment is not None:
         routes += augmented_views(pair.reference, settings.augment)
     if not routes:

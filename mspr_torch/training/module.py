@@ -111,7 +111,9 @@ def knn_accuracy(
     for s in range(0, q, rows):
         # |q|^2 is constant along a row and does not change its ranking: |r|^2 - 2 q.r
         d = torch.baddbmm(sq_r, query_emb[:, s : s + rows], ref_t, alpha=-2.0)  # (H, A, R)
-        nn_idx = d.topk(k, dim=2, largest=False).indices  # (H, A, k)
+        # k = 1: min is a single pass (topk's running best degrades on rows that fall
+        # steadily toward the query's place, as they do along a route)
+        nn_idx = d.argmin(dim=2, keepdim=True) if k == 1 else d.topk(k, dim=2, largest=False).indices  # (H, A, k)
         nn_lab = ref_labels.gather(1, nn_idx.reshape(h, -1)).reshape(nn_idx.shape)  # (H, A, k)
         votes = query_emb.new_zeros(h, nn_idx.shape[1], n_labels)
         votes.scatter_add_(2, nn_lab, w.expand_as(nn_lab).contiguous())
@@ -361,9 +363,20 @@ class HeadTrainer(L.LightningModule):
     def training_step(self, batch: Any, batch_idx: int) -> torch.Tensor:
         batch = batch[0] if isinstance(batch, (list, tuple)) else batch  # (A,) positions among the anchors
         anchors = self.anchor_index[batch.to(self.anchor_index.device)]  # (A,) training-frame indices
-        emb = self.bank.embed(self.train_x)  # (H, N, E)
         candidates = self.candidates if self.uses_candidates else None
-        loss = self.loss(emb, self.train_labels, self.targets, anchors=anchors, candidates=candidates)
+        if self.n_views > 1:
+            # Targets and impostors are view-0 frames, the first D rows: embed those and the
+            # batch's anchors only, (H, D + A, E), not every view's frames.
+            d = int(self.database.sum())
+            rows = torch.cat([torch.arange(d, device=anchors.device), anchors])
+            emb = self.bank.embed(self.train_x[rows])
+            pad = lambda t: torch.cat([t[:, :d], t[:, anchors]], dim=1)  # noqa: E731  rows as in emb
+            loss = self.loss(emb, pad(self.train_labels), pad(self.targets),
+                             anchors=torch.arange(d, d + anchors.numel(), device=anchors.device),
+                             candidates=pad(candidates))
+        else:
+            emb = self.bank.embed(self.train_x)  # (H, N, E)
+            loss = self.loss(emb, self.train_labels, self.targets, anchors=anchors, candidates=candidates)
         self.log("train/loss", loss, prog_bar=True, on_step=False, on_epoch=True,
                  batch_size=anchors.numel())
         return loss

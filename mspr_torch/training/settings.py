@@ -58,6 +58,8 @@ class HeadTraining:
             a scale, on their mean accuracy) or ``"all"``.
         anchor_views: with views, the anchor frames: ``"all"`` (the reference's and the
             views') or ``"other"`` (the views' only: the loss is then the query's task).
+        use_training_traverses: train on the pair's training traverses
+            (``dataset.train_traverses``) as views; False: the reference alone (the papers).
     """
 
     out_dim: int | None = None
@@ -74,6 +76,7 @@ class HeadTraining:
     shrinkage: tuple[float, ...] | None = None
     shrinkage_by: str = "head"
     anchor_views: str = "all"
+    use_training_traverses: bool = True
 
     def __post_init__(self) -> None:
         if self.shrinkage is not None:
@@ -122,6 +125,7 @@ class HeadTraining:
             "shrinkage": None if self.shrinkage is None else list(self.shrinkage),
             "shrinkage_by": self.shrinkage_by,
             "anchor_views": self.anchor_views,
+            "use_training_traverses": self.use_training_traverses,
         }
 
 

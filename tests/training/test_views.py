@@ -119,3 +119,24 @@ def test_no_learning_writes_identity_heads_that_reload(tmp_path):
     again = train_heads(x, tilings, HeadTraining(learn=False), output_dir=tmp_path, views=views_of(x),
                         trainer=QUIET)  # finished: reloaded, not rewritten
     assert torch.equal(again.L, bank.L)
+
+
+def test_step_with_views_equals_the_loss_on_every_frame():
+    # the step embeds only the original frames and the batch's anchors; value and gradient
+    # must be those of the loss on all training frames
+    x = walk()
+    tilings = build_tilings([Scale(6, 2), Scale(12, 1)], n_frames=x.shape[0])
+    bank = HeadBank([Scale(6, 2), Scale(12, 1)], x.shape[1])
+    with torch.no_grad():
+        bank.L.add_(0.1 * torch.randn(bank.L.shape, generator=torch.Generator().manual_seed(2)))
+    module = HeadTrainer(bank, LMNNLoss(search="nearest", max_candidates=8), x, tilings, views=views_of(x))
+    module.log = lambda *a, **k: None
+    module.on_fit_start()
+    module.on_train_epoch_start()
+    batch = torch.tensor([0, 5, 97, 150, 200, 201])  # positions among the anchors: every view
+    got = module.training_step(batch, 0)
+    (g_got,) = torch.autograd.grad(got, bank.L)
+    want = module.loss(bank.embed(module.train_x), module.train_labels, module.targets,
+                       anchors=module.anchor_index[batch], candidates=module.candidates)
+    (g_want,) = torch.autograd.grad(want, bank.L)
+    assert torch.allclose(got, want, rtol=1e-5) and torch.allclose(g_got, g_want, rtol=1e-4, atol=1e-6)
