@@ -135,9 +135,10 @@ def markdown(results: dict) -> str:
         secs = f"{res['default']['timing']['heads_s']:.0f} / {res['paper']['timing']['heads_s']:.0f}"
         cells = [_cell(d["multi_scale"]), _cell(p["multi_scale"]), _cell(d["multi_scale_euclidean"]),
                  _cell(d["seqslam"])]
-        best = max(range(3), key=lambda i: [d["multi_scale"], p["multi_scale"],
-                                            d["multi_scale_euclidean"]][i]["r100p"][0])
-        cells[best] = f"**{cells[best]}**"
+        r100 = [d["multi_scale"]["r100p"][0], p["multi_scale"]["r100p"][0], d["multi_scale_euclidean"]["r100p"][0]]
+        for i in range(3):
+            if r100[i] == max(r100):  # ties: every one of them
+                cells[i] = f"**{cells[i]}**"
         lines.append(f"| {LABELS[pair]} | " + " | ".join(cells) + f" | {nn} | {secs} |")
     return "\n".join(lines)
 
@@ -175,7 +176,7 @@ def main() -> None:
                "command": " ".join(sys.argv), "seconds": round(time.time() - t0, 1)}
     args.out.mkdir(parents=True, exist_ok=True)
     atomic_write_json(args.out / "learned_heads.json", {"machine": machine, "results": results})
-    print("\nR@100P [95 % CI] / AUC [95 % CI] (bold: best R@100P of the three multi-scale columns)\n")
+    print("\nR@100P [95 % CI] / AUC [95 % CI] (bold: best R@100P of the three multi-scale columns, ties all bold)\n")
     print(table)
     print(f"\n{machine}")
     if args.update_readme:

@@ -1,7 +1,9 @@
 """Every metric of the demo run and of ``bench_accuracy.py --quick``, pinned.
 
 The files under ``tests/pinned/`` hold the ``metrics.json`` methods blocks of
-``python train.py`` (the demo route, full default training) and of
+``python train.py`` (the demo route, full default training), of ``python train.py
+heads=paper`` (the papers' heads, whose figures have not moved since they were the
+default) and of
 ``python benchmarks/bench_accuracy.py --quick`` (Corridor, pixels, 3 epochs). A
 change that is meant to leave results alone (a restructuring, a faster kernel with
 the same arithmetic) must keep them: on the machine they were recorded on, every
@@ -64,6 +66,16 @@ def test_demo_run_metrics_are_pinned(tmp_path):
     _run(["train.py", f"paths.output_dir={out}", "trainer.enable_progress_bar=false",
           "eval.plots=false", f"paths.cache_dir={tmp_path / 'cache'}"], PROJECT_ROOT)
     _compare(out / "metrics.json", PINNED / "demo.json")
+
+
+@pytest.mark.slow
+def test_papers_heads_demo_run_metrics_are_pinned(tmp_path):
+    # heads=paper is the published setting: its figures are those the default run gave
+    # before the default heads were trained for appearance change, and must stay so
+    out = tmp_path / "demo_paper"
+    _run(["train.py", "heads=paper", f"paths.output_dir={out}", "trainer.enable_progress_bar=false",
+          "eval.plots=false", f"paths.cache_dir={tmp_path / 'cache'}"], PROJECT_ROOT)
+    _compare(out / "metrics.json", PINNED / "demo_heads_paper.json")
 
 
 @pytest.mark.slow
