@@ -20,11 +20,30 @@ def pca_from_state(state: dict) -> PCA:
     return pca
 
 
+def run_state(extra_state: dict, ckpt_path: Path, key: str):
+    """``extra_state[key]`` of a run's checkpoint (``"pca"``, ``"config"``), or a clear error.
+
+    Heads trained with :func:`mspr_torch.training.train_heads` outside the pipeline have
+    neither; evaluation and fine-tuning of a PCA need a run's ``heads.ckpt``.
+    """
+    if key not in extra_state:
+        raise ValueError(
+            f"{ckpt_path}: head checkpoint without the run's {key!r} (extra_state holds "
+            f"{sorted(extra_state)}); expected the {CHECKPOINT_NAME} of a train.py run"
+        )
+    return extra_state[key]
+
+
 def checkpoint_file(path: str | Path) -> Path:
     """A run directory or a ``.ckpt`` file -> the head checkpoint file."""
     path = Path(path).expanduser()
     if path.is_dir():
-        path = path / CHECKPOINT_NAME
+        if not (path / CHECKPOINT_NAME).is_file():
+            raise FileNotFoundError(
+                f"{path}: run directory without {CHECKPOINT_NAME} (training unfinished, or not a "
+                f"run directory); expected {path / CHECKPOINT_NAME} or a .ckpt file"
+            )
+        return path / CHECKPOINT_NAME
     if not path.is_file():
         raise FileNotFoundError(
             f"no checkpoint at {path}: pass a run directory holding {CHECKPOINT_NAME} or the file itself"
@@ -56,21 +75,38 @@ def merge_saved_config(
             mine = OmegaConf.to_container(cfg[group], resolve=False)
             theirs = OmegaConf.to_container(saved_group, resolve=False)
             if group != "heads" and mine != theirs:
+                ours, saved_desc = _describe(group, mine, theirs), _describe(group, theirs, mine)
                 raise ValueError(
-                    f"{ckpt_path} was trained with {group}={_describe(group, theirs)} but this run asks "
-                    f"for {group}={_describe(group, mine)}; drop the {group} override to use the checkpoint's"
+                    f"{ckpt_path} was trained with {group}={saved_desc} but this run asks "
+                    f"for {group}={ours}; drop the {group} override to use the checkpoint's"
                 )
         merged[group] = saved_group
     return merged
 
 
-def _describe(group: str, node: dict) -> str:
+def _describe(group: str, node: dict, other: dict) -> str:
+    """``node`` in a message, with the keys it differs from ``other`` in when its name does not tell."""
     if group == "scales":
         recs = node.get("scales", {}).get("records")
         return f"{[r['size'] for r in recs]} {node.get('unit')}" if recs else json.dumps(node)
     if group == "features":
-        return str(node.get("name"))
+        name = str(node.get("name"))
+        if name != str(other.get("name")):
+            return name
+        # Same backbone name, other settings (e.g. features.pca.n_components): name them.
+        diffs = _differences(node, other)
+        return f"{name} ({', '.join(f'{k}={v}' for k, v in diffs.items())})"
     return json.dumps(node)
+
+
+def _differences(node, other, prefix: str = "") -> dict[str, object]:
+    """Dotted keys whose values in ``node`` differ from ``other`` (missing there: differ)."""
+    if not isinstance(node, dict) or not isinstance(other, dict):
+        return {} if node == other else {prefix.rstrip("."): node}
+    out: dict[str, object] = {}
+    for key in sorted(set(node) | set(other), key=str):
+        out.update(_differences(node.get(key), other.get(key), f"{prefix}{key}."))
+    return out
 
 
 def _overridden_groups() -> set[str]:

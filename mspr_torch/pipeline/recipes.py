@@ -20,6 +20,7 @@ from mspr_torch.pipeline.checkpoints import (
     merge_saved_config,
     pca_from_state,
     publish_checkpoint,
+    run_state,
 )
 from mspr_torch.pipeline.stages import (
     compare_methods,
@@ -50,16 +51,19 @@ def train(cfg: DictConfig) -> float:
     pair: RoutePair = instantiate(cfg.dataset)
     log.info("loaded %s: %d reference, %d query frames", pair.name, len(pair.reference), len(pair.query))
 
-    init = None
+    init = init_path = None
     if cfg.get("init_from"):
-        init = load_head_checkpoint(checkpoint_file(cfg.init_from), map_location="cpu")
-        log.info("fine-tuning from %s", cfg.init_from)
-    init_pca = None if init is None or cfg.get("refit_pca") else pca_from_state(init.extra_state["pca"])
+        init_path = checkpoint_file(cfg.init_from)
+        init = load_head_checkpoint(init_path, map_location="cpu")
+        log.info("fine-tuning from %s", init_path)
+    init_pca = None
+    if init is not None and not cfg.get("refit_pca"):
+        init_pca = pca_from_state(run_state(init.extra_state, init_path, "pca"))
     feats = compute_features(cfg, pair, device, pca=init_pca)
     if init is not None and init.bank.in_dim != feats.pca.out_dim:
         raise ValueError(
-            f"init_from heads take {init.bank.in_dim}-d features but the refitted PCA gives "
-            f"{feats.pca.out_dim}-d; set features.pca.n_components={init.bank.in_dim}"
+            f"{init_path}: init_from heads take {init.bank.in_dim}-d features but the refitted PCA "
+            f"gives {feats.pca.out_dim}-d; set features.pca.n_components={init.bank.in_dim}"
         )
 
     scales = instantiate(cfg.scales.scales)
@@ -95,14 +99,14 @@ def evaluate(cfg: DictConfig) -> float:
     """
     ckpt_path = checkpoint_file(cfg.checkpoint)
     ckpt = load_head_checkpoint(ckpt_path, map_location="cpu")
-    saved = OmegaConf.create(ckpt.extra_state["config"])
+    saved = OmegaConf.create(run_state(ckpt.extra_state, ckpt_path, "config"))
     cfg = merge_saved_config(cfg, saved, ckpt_path)
     out = Path(cfg.paths.output_dir)
     out.mkdir(parents=True, exist_ok=True)
     device = resolve_device(cfg.device)
     torch.manual_seed(int(cfg.seed))
     pair: RoutePair = instantiate(cfg.dataset)
-    pca = pca_from_state(ckpt.extra_state["pca"])
+    pca = pca_from_state(run_state(ckpt.extra_state, ckpt_path, "pca"))
     feats = compute_features(cfg, pair, device, pca=pca)
     if ckpt.bank.in_dim != feats.pca.out_dim:
         raise ValueError(

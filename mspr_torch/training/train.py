@@ -12,7 +12,11 @@ Layout of ``output_dir``::
     checkpoints/best-epoch=NNN.ckpt   best val/knn_acc
     checkpoints/last.ckpt             end of the latest epoch (resume point)
     logs/version_*/metrics.csv        CSV logger (and TensorBoard events when installed)
-    heads_done.json                   written when training finished
+    heads_done.json                   written when training finished (unreadable: ignored,
+                                      the run resumes from last.ckpt)
+
+Checkpoints are data: they are read with ``torch.load(weights_only=True)``, so one
+holding any pickled object besides tensors and plain containers is refused, not run.
 
 Lightning ``Trainer`` settings: the pipeline passes ``conf/trainer/default.yaml``.
 Called without them (e.g. from a notebook), the Trainer runs with Lightning's own
@@ -25,7 +29,10 @@ import hashlib
 import io
 import json
 import logging
+import pickle
+import re
 import warnings
+import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Mapping, Sequence
@@ -91,16 +98,16 @@ def load_head_checkpoint(
 
     Returns:
         The :class:`HeadCheckpoint`.
+
+    Raises:
+        FileNotFoundError: no file at ``path``.
+        ValueError: naming the file, when it is not a head checkpoint (see
+            :func:`read_checkpoint`; no ``mspr_heads`` block, another format) or its
+            heads take other features than ``expected_in_dim``.
     """
     path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"no head checkpoint at {path}")
-    ckpt = torch.load(path, map_location=map_location, weights_only=False)
-    meta = ckpt.get("mspr_heads")
-    if meta is None:
-        raise ValueError(f"{path} has no 'mspr_heads' block: not a head checkpoint")
-    if meta.get("format") != CHECKPOINT_FORMAT:
-        raise ValueError(f"{path}: head checkpoint format {meta.get('format')}, expected {CHECKPOINT_FORMAT}")
+    ckpt = read_checkpoint(path, map_location)
+    meta = _head_meta(ckpt, path)
     if expected_in_dim is not None and meta["in_dim"] != expected_in_dim:
         raise ValueError(
             f"{path}: heads were trained on {meta['in_dim']}-d features, "
@@ -136,6 +143,103 @@ def load_head_bank(
 ) -> HeadBank:
     """The :class:`HeadBank` of a checkpoint (see :func:`load_head_checkpoint`)."""
     return load_head_checkpoint(path, expected_in_dim, map_location).bank
+
+
+#: What a head checkpoint's ``mspr_heads`` block must hold to rebuild the heads.
+_META_KEYS = ("format", "scales", "unit", "in_dim", "out_dim", "tilings", "labels")
+
+
+def read_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") -> dict[str, Any]:
+    """The dict of a checkpoint file, read as data: tensors and plain containers only.
+
+    ``torch.load(weights_only=True)`` refuses any other pickled object without building
+    it, so a checkpoint from elsewhere cannot run code here. Lightning's own checkpoints
+    (optimizer, loops and callback states, hyperparameters) need nothing allow-listed.
+
+    Raises:
+        FileNotFoundError: no file at ``path``.
+        ValueError: naming the file, when it is truncated or corrupt, not a torch
+            checkpoint, holds objects other than tensors and plain containers, or is not
+            a dict.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(
+            f"{path}: no such file (expected a head checkpoint written by train_heads)"
+        )
+    try:
+        ckpt = torch.load(path, map_location=map_location, weights_only=True)
+    except Exception as err:  # torch raises by the damage: Unpickling, Runtime, OS, EOF errors...
+        intact = _intact_archive(path)
+        if intact and not isinstance(err, pickle.UnpicklingError):
+            raise  # a sound file failed for another reason (e.g. map_location): torch's error says it
+        raise (_refused(path, err) if intact else _damaged(path, err)) from err
+    if not isinstance(ckpt, dict):
+        raise ValueError(
+            f"{path}: not a head checkpoint: it holds a {type(ckpt).__name__}, "
+            f"expected the dict train_heads writes"
+        )
+    return ckpt
+
+
+def _intact_archive(path: Path) -> bool:
+    """Whether ``path`` is a complete zip archive whose members all pass their CRC check."""
+    try:
+        with zipfile.ZipFile(path) as archive:
+            return archive.testzip() is None
+    except (zipfile.BadZipFile, OSError, EOFError, ValueError):
+        return False
+
+
+def _refused(path: Path, err: Exception) -> ValueError:
+    """A sound archive whose pickle the weights-only unpickler refused: it holds objects
+    (classes, functions) that unpickling would build or call."""
+    return ValueError(
+        f"{path}: not a plain head checkpoint: it holds pickled objects other than tensors "
+        f"and plain containers, refused without loading them ({_gist(err)})"
+    )
+
+
+def _damaged(path: Path, err: Exception) -> ValueError:
+    """A file that is no complete torch archive: truncated, corrupt, or something else."""
+    return ValueError(
+        f"{path}: not a readable head checkpoint (truncated, corrupt or not a torch file; "
+        f"expected the torch archive train_heads writes): {type(err).__name__}: {_gist(err)}"
+    )
+
+
+def _gist(err: Exception) -> str:
+    """torch's reason in a few words, without its advice to load with ``weights_only=False``."""
+    text = str(err)
+    refused = re.search(r"GLOBAL ([\w.]+)", text)
+    if refused:
+        return f"GLOBAL {refused.group(1).rstrip('.')}"
+    operand = re.search(r"Unsupported operand \S+", text)
+    if operand:
+        return operand.group(0)
+    first = text.strip().split("\n")[0].split(". ")[0]
+    return first or repr(err)
+
+
+def _head_meta(ckpt: dict[str, Any], path: Path) -> dict[str, Any]:
+    """The checked ``mspr_heads`` block of a loaded checkpoint (:meth:`HeadTrainer.checkpoint_meta`)."""
+    meta = ckpt.get("mspr_heads")
+    if not isinstance(meta, dict):
+        raise ValueError(
+            f"{path} has no 'mspr_heads' block: not a head checkpoint (expected one written by "
+            f"train_heads; found keys {sorted(map(str, ckpt))})"
+        )
+    if meta.get("format") != CHECKPOINT_FORMAT:
+        raise ValueError(
+            f"{path}: head checkpoint format {meta.get('format')}, expected {CHECKPOINT_FORMAT}"
+        )
+    missing = [k for k in _META_KEYS if k not in meta]
+    state = ckpt.get("state_dict")
+    if not isinstance(state, dict) or "bank.L" not in state:
+        missing.append("state_dict['bank.L']")
+    if missing:
+        raise ValueError(f"{path}: incomplete head checkpoint, missing {missing}")
+    return meta
 
 
 def _scales_of(tilings: Sequence[Tiling]) -> list[Scale]:
@@ -221,9 +325,9 @@ def train_heads(
         "views": None if views is None else _tensor_digest(views),
     })
 
-    if resume and done_path.is_file():
-        done = json.loads(done_path.read_text())
-        best = Path(done.get("best", ""))
+    done = _read_done(done_path) if resume else None
+    if done is not None:
+        best = Path(str(done.get("best") or ""))
         finished = done.get("early_stopped") or (done.get("max_epochs") or 0) >= (
             trainer_kwargs.get("max_epochs") or 0
         )
@@ -291,6 +395,28 @@ def train_heads(
         "fingerprint": fingerprint,
     })
     return load_head_bank(best, in_dim, map_location=ref_features.device)
+
+
+def _read_done(path: Path) -> dict[str, Any] | None:
+    """The completion marker ``heads_done.json``, or None when absent or unreadable.
+
+    A marker cut short or garbled (a crash while writing it by hand, a full disk) only
+    costs the shortcut: the run resumes from ``checkpoints/last.ckpt``, which Lightning
+    finds finished or continues, and the marker is written again.
+    """
+    if not path.is_file():
+        return None
+    try:
+        done = json.loads(path.read_text())
+    except (OSError, ValueError) as err:  # JSONDecodeError and UnicodeDecodeError are ValueErrors
+        log.warning("ignoring unreadable completion marker %s (%s); resuming from the checkpoints",
+                    path, err)
+        return None
+    if not isinstance(done, dict):
+        log.warning("ignoring completion marker %s: expected a JSON object, got %s; resuming from "
+                    "the checkpoints", path, type(done).__name__)
+        return None
+    return done
 
 
 def _write_untrained(module: HeadTrainer, ckpt_dir: Path, done_path: Path, fingerprint: str,

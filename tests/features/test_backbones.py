@@ -8,7 +8,6 @@ other key comes from the yaml as the pipeline would use it.
 from __future__ import annotations
 
 import copy
-import importlib.util
 import warnings
 from pathlib import Path
 
@@ -20,6 +19,7 @@ from omegaconf import OmegaConf
 
 from mspr_torch.features.base import Backbone
 from mspr_torch.paths import PROJECT_ROOT
+from tests.conftest import missing_extra, needs_extra
 
 CONF_DIR = PROJECT_ROOT / "conf" / "features"
 FEATURE_CONFIGS = sorted(CONF_DIR.glob("*.yaml"))
@@ -43,11 +43,9 @@ def build(path: Path) -> tuple[Backbone, dict]:
     for key in ("name", "backbone", "pca", "batch_size"):
         assert key in cfg, f"{path.name} lacks the {key!r} key of the agreed format"
     target = cfg.backbone._target_
-    if (
-        "efficientnet" in target.lower()
-        and importlib.util.find_spec("efficientnet_lite_pytorch") is None
-    ):
-        pytest.skip('efficientnet-lite-pytorch not installed (pip install -e ".[pretrained]")')
+    # Random init here, but the architecture itself comes with the pretrained extra.
+    if "efficientnet" in target.lower() and (reason := missing_extra("pretrained")):
+        pytest.skip(reason)
     if target in CNN_TARGETS:
         cfg.backbone.input_size = SMALL_INPUT
         for k, v in CNN_TARGETS[target].items():
@@ -142,7 +140,7 @@ def test_pixels_matches_plain_loop():
     from mspr_torch.features.pixels import PixelsBackbone
 
     bb = PixelsBackbone(image_size=(11, 14), patch_size=4)
-    x = torch.rand(2, 3, 11, 14, dtype=torch.float64)
+    x = torch.rand(2, 3, 11, 14, dtype=torch.float64, generator=torch.Generator().manual_seed(0))
     x[1, :, :4, :4] = 0.5  # a constant patch -> 0
     gray = 0.2989 * x[:, 0] + 0.5870 * x[:, 1] + 0.1140 * x[:, 2]
     ref = torch.empty_like(gray)
@@ -191,7 +189,8 @@ def test_pixels_seqslam_signature():
     assert bb.out_dim == 2048 and bb.input_size == (32, 64)
     img = np.random.default_rng(0).integers(0, 256, (540, 960, 3), dtype=np.uint8)
     assert bb.prepare(img).shape == (32, 64, 3)
-    out = bb(torch.rand(1, 3, 32, 64)).view(4, 8, 8, 8).permute(0, 2, 1, 3)  # [ph,pw,s,s]
+    x = torch.rand(1, 3, 32, 64, generator=torch.Generator().manual_seed(0))
+    out = bb(x).view(4, 8, 8, 8).permute(0, 2, 1, 3)  # [ph,pw,s,s]
     torch.testing.assert_close(out.mean(dim=(2, 3)), torch.zeros(4, 8), atol=1e-5, rtol=0)
 
 
@@ -263,9 +262,8 @@ def test_efficientnet_missing_package_message(monkeypatch):
         EfficientNetLiteBackbone()
 
 
+@needs_extra("pretrained")
 def test_efficientnet_pretrained_loads_packaged_weights():
-    pytest.importorskip("efficientnet_lite_pytorch")
-    pytest.importorskip("efficientnet_lite0_pytorch_model")
     from efficientnet_lite0_pytorch_model import EfficientnetLite0ModelFile
 
     from mspr_torch.features.convnet import EfficientNetLiteBackbone

@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -25,18 +23,21 @@ from mspr_torch.features.gist import (
     stretch,
     symmetric_indices,
 )
-from mspr_torch.paths import PROJECT_ROOT
+from tests.conftest import GIST_REF_DIR, require_or_skip
 
-REF_DIR = Path(
-    os.environ.get("MSPR_GIST_REF_DIR") or PROJECT_ROOT.parent / "shared" / "gist_ref"
-).expanduser()
 CONSTANT_ROW = 6  # "const128" in labels.json
+
+
+def _rand(*shape: int, dtype: torch.dtype = torch.float32, seed: int = 0) -> torch.Tensor:
+    """Uniform [0, 1) images from a fixed seed, so a failure replays exactly."""
+    return torch.rand(*shape, dtype=dtype, generator=torch.Generator().manual_seed(seed))
 
 
 @pytest.fixture(scope="module")
 def ref() -> dict[str, np.ndarray]:
-    if not (REF_DIR / "inputs_48x64.npy").exists():
-        pytest.skip(f"LMgist reference arrays not found in {REF_DIR} (set MSPR_GIST_REF_DIR)")
+    require_or_skip(
+        GIST_REF_DIR / "inputs_48x64.npy", "LMgist reference arrays", env="MSPR_GIST_REF_DIR"
+    )
     files = {
         "inputs": "inputs_48x64.npy",
         "gist": "gist_48x64.npy",  # canonical, single precision inside
@@ -46,8 +47,8 @@ def ref() -> dict[str, np.ndarray]:
         "prefilt_double": "prefilt_48x64_double.npy",
         "stretched": "stretched_48x64.npy",
     }
-    arrays = {key: np.load(REF_DIR / name) for key, name in files.items()}
-    labels = json.loads((REF_DIR / "labels.json").read_text())["inputs_48x64"]
+    arrays = {key: np.load(GIST_REF_DIR / name) for key, name in files.items()}
+    labels = json.loads((GIST_REF_DIR / "labels.json").read_text())["inputs_48x64"]
     assert labels[CONSTANT_ROW] == "const128"
     return arrays
 
@@ -175,15 +176,15 @@ def test_value_order_is_filter_then_column_major_blocks(gist):
 
 def test_output_size_and_custom_configuration(gist):
     assert gist.out_dim == 512 and gist.input_size == (48, 64)
-    assert gist(torch.rand(2, 3, 48, 64)).shape == (2, 512)
+    assert gist(_rand(2, 3, 48, 64)).shape == (2, 512)
     small = Gist(image_size=(128, 40), orientations_per_scale=(4, 6), number_blocks=2)
     assert small.out_dim == 10 * 4 and small.gabor.shape == (10, 192, 104)
-    out = small(torch.rand(3, 1, 128, 40, dtype=torch.float64))
+    out = small(_rand(3, 1, 128, 40, dtype=torch.float64))
     assert out.shape == (3, 40) and out.dtype == torch.float64 and torch.isfinite(out).all()
 
 
 def test_batched_equals_one_by_one(gist, monkeypatch):
-    images = torch.rand(6, 3, 48, 64)
+    images = _rand(6, 3, 48, 64)
     # two images per internal Gabor chunk, so the chunk loop and its remainder run
     monkeypatch.setattr(gist_module, "_chunk_elements", lambda device: 2 * 32 * 112 * 128)
     batched = gist(images)
@@ -192,7 +193,7 @@ def test_batched_equals_one_by_one(gist, monkeypatch):
 
 
 def test_constant_image_rule(gist, gist_nan):
-    images = torch.rand(5, 3, 48, 64)
+    images = _rand(5, 3, 48, 64)
     images[:3] = torch.tensor([0.0, 0.5, 1.0]).view(3, 1, 1, 1)  # constant images
     images[4] = images[2]
     images[4, :, 0, 0] -= 1e-3  # nearly constant: stretched to [0, 255] like the reference
@@ -205,14 +206,14 @@ def test_constant_image_rule(gist, gist_nan):
 
 
 def test_stretch_removes_scale_and_offset(gist):
-    gray = torch.rand(3, 48, 64, dtype=torch.float64)
+    gray = _rand(3, 48, 64, dtype=torch.float64)
     expected = gist.forward_gray(gray)
     torch.testing.assert_close(gist.forward_gray(255 * gray + 7), expected, rtol=0, atol=1e-12)
 
 
 @pytest.mark.parametrize("gray", ["mean", "bt601"])
 def test_gray_conversion(gist, gray):
-    images = torch.rand(2, 3, 48, 64, dtype=torch.float64)
+    images = _rand(2, 3, 48, 64, dtype=torch.float64)
     chosen = Gist(gray=gray)
     lum = images.mean(1) if gray == "mean" else rgb_to_gray(images)[:, 0]
     torch.testing.assert_close(chosen(images), chosen.forward_gray(255 * lum), rtol=0, atol=1e-12)
@@ -221,7 +222,7 @@ def test_gray_conversion(gist, gray):
 
 
 def test_prefilter_circulant_equals_fft_filter():
-    x = torch.rand(3, 74, 74, dtype=torch.float64)
+    x = _rand(3, 74, 74, dtype=torch.float64)
     circ = prefilter_circulant(74, 4.0)
     via_fft = torch.fft.ifft2(torch.fft.fft2(x) * prefilter_kernel(74, 4.0)).real
     torch.testing.assert_close(circ @ x @ circ.mT, via_fft, rtol=0, atol=1e-13)
@@ -265,11 +266,11 @@ def test_invalid_arguments_raise(gist):
     with pytest.raises(ValueError, match="image_size"):
         Gist(image_size=(3, 64))
     with pytest.raises(ValueError, match="images must be"):
-        gist(torch.rand(1, 3, 40, 64))
+        gist(_rand(1, 3, 40, 64))
     with pytest.raises(ValueError, match="images must be"):
-        gist(torch.rand(1, 2, 48, 64))
+        gist(_rand(1, 2, 48, 64))
     with pytest.raises(ValueError, match="float32 or float64"):
-        gist(torch.rand(1, 3, 48, 64).half())
+        gist(_rand(1, 3, 48, 64).half())
 
 
 # ----------------------------------------------------------------------------- device
@@ -280,7 +281,7 @@ def test_invalid_arguments_raise(gist):
 @pytest.mark.parametrize(("dtype", "atol"), [(torch.float32, 1e-5), (torch.float64, 1e-12)])
 def test_cuda_equals_cpu(dtype, atol):
     gist = Gist()
-    images = torch.rand(5, 3, 48, 64, dtype=dtype)
+    images = _rand(5, 3, 48, 64, dtype=dtype)
     images[2] = 0.25  # constant image rule on the device too
     cpu = gist(images)
     cuda = gist.to("cuda")(images.to("cuda"))
