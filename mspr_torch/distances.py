@@ -30,6 +30,27 @@ def check_frames(name: str, x: torch.Tensor) -> None:
         raise ValueError(f"{name} must be floating point, got {x.dtype}")
 
 
+def check_finite_frames(name: str, x: torch.Tensor) -> None:
+    """ValueError unless ``x`` is a (..., N, E) floating-point tensor of finite values.
+
+    The message names ``name``, the first frame (index along N) holding a NaN or inf and
+    how many frames do. One pass over ``x`` (and a device sync): for inputs checked once
+    per run, not for every distance call.
+    """
+    check_frames(name, x)
+    bad = ~torch.isfinite(x)
+    if not bool(bad.any()):
+        return
+    frames = bad.reshape(-1, *x.shape[-2:]).any(dim=-1).any(dim=0)  # (N,) frame holds one
+    idx = torch.nonzero(frames).flatten().tolist()
+    first = idx[0]
+    kinds = " and ".join(k for k, t in (("NaN", torch.isnan(x)), ("inf", torch.isinf(x))) if bool(t.any()))
+    raise ValueError(
+        f"{name} hold {kinds}: first at frame {first}, {len(idx)} of {x.shape[-2]} frames affected; "
+        f"expected finite features (a corrupt image, a broken backbone or an overflow upstream)"
+    )
+
+
 def _check_pair(query: torch.Tensor, ref: torch.Tensor) -> None:
     """ValueError unless query (..., Q, E) and ref (..., R, E) are floating point and share
     leading dims, E, dtype and device."""

@@ -5,11 +5,20 @@ is flushed and fsync'ed, then moved over the destination with :func:`os.replace`
 and the folder entry is fsync'ed. A reader, or a run killed half-way, therefore sees
 either the old file or the complete new one, never a partial file, and two writers
 of the same destination never share a temporary file (the last ``os.replace`` wins).
+
+A writer killed before its ``os.replace`` (SIGKILL, power loss) leaves its temporary
+file behind: a hidden ``.<name>.<random>.tmp`` next to the destination, which no
+reader takes for the output (:func:`is_temp_file`, :func:`leftover_temp_files`).
+
+:func:`exclusive_dir_lock` keeps two runs out of one folder: the second gets a clear
+error instead of interleaving its files with the first's.
 """
 
 from __future__ import annotations
 
 import contextlib
+import errno
+import fcntl
 import json
 import os
 import shutil
@@ -21,6 +30,8 @@ from typing import IO, Any
 #: Prefix of every temporary file, so leftovers of killed runs are easy to spot.
 TEMP_PREFIX = "."
 TEMP_SUFFIX = ".tmp"
+#: Name of the lock file :func:`exclusive_dir_lock` takes in a folder.
+LOCK_NAME = ".lock"
 
 
 @contextlib.contextmanager
@@ -88,3 +99,111 @@ def _fsync_dir(folder: Path) -> None:
         pass
     finally:
         os.close(fd)
+
+
+def is_temp_file(path: str | Path) -> bool:
+    """Whether ``path`` is named like a temporary file of :func:`atomic_open`."""
+    name = Path(path).name
+    return name.startswith(TEMP_PREFIX) and name.endswith(TEMP_SUFFIX) and name.count(".") >= 3
+
+
+def leftover_temp_files(folder: str | Path, recursive: bool = True) -> list[Path]:
+    """Temporary files of :func:`atomic_open` in ``folder``: writers killed before their
+    ``os.replace`` (or still writing: only a folder's lock holder may delete them).
+
+    Args:
+        folder: where to look. recursive: also in sub-folders.
+
+    Returns:
+        The files, sorted; empty when the folder is missing.
+    """
+    folder = Path(folder)
+    if not folder.is_dir():
+        return []
+    pattern = f"{TEMP_PREFIX}*{TEMP_SUFFIX}"
+    found = folder.rglob(pattern) if recursive else folder.glob(pattern)
+    return sorted(p for p in found if p.is_file() and is_temp_file(p))
+
+
+def remove_leftover_temp_files(folder: str | Path, recursive: bool = True) -> list[Path]:
+    """Delete :func:`leftover_temp_files` of ``folder``; call it only while holding
+    :func:`exclusive_dir_lock` on the folder (another writer's live temporary file
+    would be lost, and its ``os.replace`` would fail).
+
+    Returns:
+        The files removed.
+    """
+    removed = []
+    for p in leftover_temp_files(folder, recursive):
+        with contextlib.suppress(FileNotFoundError):
+            p.unlink()
+            removed.append(p)
+    return removed
+
+
+class DirLockedError(RuntimeError):
+    """Another process holds the :func:`exclusive_dir_lock` of a folder."""
+
+
+@contextlib.contextmanager
+def exclusive_dir_lock(folder: str | Path, what: str = "run") -> Iterator[Path]:
+    """Hold an exclusive lock on ``folder`` for the body, or fail at once.
+
+    The lock is ``fcntl.flock`` on ``<folder>/.lock`` (created if missing, the folder
+    too). It is released when the body ends, and by the kernel when the process dies,
+    even by SIGKILL, so a killed run never leaves a stale lock behind. The holder's pid
+    is written into the file for the error message of the next one. The lock file is
+    never deleted: a process that deleted it could let a third lock a new file while
+    a second still holds the old one.
+
+    Locks are per open file: a process that takes the lock of a folder it already holds
+    fails like any other. Not for network file systems without ``flock``.
+
+    Args:
+        folder: the folder to own (a run's output directory).
+        what: what holds it, for the error message ("run", "evaluation").
+
+    Yields:
+        The lock file's path.
+
+    Raises:
+        DirLockedError (a RuntimeError): another process holds the lock; the message
+            names the folder and the holder's pid.
+    """
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / LOCK_NAME
+    # No O_TRUNC: the file must not be emptied before the lock is ours (it names the holder).
+    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError as err:
+            if err.errno not in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
+                raise
+            holder = _read_holder(fd)
+            if holder == str(os.getpid()):
+                raise DirLockedError(f"{folder} is already locked by this process (lock {path})") from None
+            raise DirLockedError(
+                f"{folder} is in use by another {what} (pid {holder or 'unknown'}, lock {path}); "
+                f"wait for it to finish or use another output directory"
+            ) from None
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        try:
+            yield path
+        finally:
+            # Empty the file before unlocking, so that it never names a finished process.
+            with contextlib.suppress(OSError):
+                os.ftruncate(fd, 0)
+            fcntl.flock(fd, fcntl.LOCK_UN)
+    finally:
+        os.close(fd)
+
+
+def _read_holder(fd: int) -> str:
+    """The pid written in a lock file, or "" (the holder may not have written it yet)."""
+    try:
+        return os.pread(fd, 32, 0).decode(errors="replace").strip()
+    except OSError:
+        return ""

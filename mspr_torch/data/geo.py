@@ -39,6 +39,9 @@ def latlon_to_local_metres(lat_deg: np.ndarray, lon_deg: np.ndarray,
 def read_positions_csv(path: str | Path) -> tuple[np.ndarray, str]:
     """Read a per-frame positions CSV with header ``x,y`` (metres) or ``lat,lon`` (degrees).
 
+    Column names are matched without case or surrounding spaces; other columns are
+    ignored; blank lines are skipped; a UTF-8 byte-order mark is accepted.
+
     Args:
         path: CSV file, one row per frame in sorted image order.
 
@@ -47,35 +50,57 @@ def read_positions_csv(path: str | Path) -> tuple[np.ndarray, str]:
         ``latlon`` values are (lat, lon) degrees, still to be projected with a shared origin.
 
     Raises:
-        ValueError: missing columns, unparsable or NaN values (the row is named).
+        FileNotFoundError: no file at ``path``.
+        ValueError: naming the file, when it is not UTF-8 text or not CSV, lacks the
+            columns, or a cell is missing, not a number, NaN or inf (line and column named).
     """
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"positions CSV not found: {path}")
-    with path.open(newline="") as f:
-        reader = csv.DictReader(f)
-        fields = [c.strip().lower() for c in (reader.fieldnames or [])]
-        if {"x", "y"} <= set(fields):
-            kind, cols = "xy", ("x", "y")
-        elif {"lat", "lon"} <= set(fields):
-            kind, cols = "latlon", ("lat", "lon")
-        else:
-            raise ValueError(
-                f"{path}: expected a header with columns x,y (metres) or lat,lon (degrees), "
-                f"got {reader.fieldnames}"
-            )
-        rows = []
-        for line_no, row in enumerate(reader, start=2):
-            row = {k.strip().lower(): v for k, v in row.items() if k is not None}
+    try:
+        # utf-8-sig: spreadsheet exports often start with a byte-order mark
+        with path.open(newline="", encoding="utf-8-sig") as f:
+            return _read_positions(csv.DictReader(f), path)
+    except UnicodeDecodeError as err:
+        raise ValueError(
+            f"{path}: not a UTF-8 text file (byte {err.start}: {err.reason}); expected a CSV "
+            f"with header x,y (metres) or lat,lon (degrees)"
+        ) from None
+    except csv.Error as err:  # e.g. NUL bytes: a binary file named .csv
+        raise ValueError(f"{path}: not a readable CSV file ({err}); expected a CSV with header "
+                         f"x,y (metres) or lat,lon (degrees)") from None
+
+
+def _read_positions(reader: csv.DictReader, path: Path) -> tuple[np.ndarray, str]:
+    """The rows of an open positions CSV (see :func:`read_positions_csv`)."""
+    fields = [c.strip().lower() for c in (reader.fieldnames or [])]
+    if {"x", "y"} <= set(fields):
+        kind, cols, unit = "xy", ("x", "y"), "metres"
+    elif {"lat", "lon"} <= set(fields):
+        kind, cols, unit = "latlon", ("lat", "lon"), "degrees"
+    else:
+        raise ValueError(
+            f"{path}: expected a header with columns x,y (metres) or lat,lon (degrees), "
+            f"got {reader.fieldnames}"
+        )
+    rows = []
+    for row in reader:
+        line_no = reader.line_num  # the file's line, blank lines and quoted newlines included
+        row = {k.strip().lower(): v for k, v in row.items() if k is not None}
+        vals = []
+        for c in cols:
+            cell = row.get(c)
+            if cell is None or not cell.strip():
+                raise ValueError(f"{path}: line {line_no}, column {c!r}: missing value; "
+                                 f"expected a number ({unit})")
             try:
-                vals = [float(row[c]) for c in cols]
-            except (TypeError, ValueError) as exc:
-                raise ValueError(
-                    f"{path}: line {line_no}: could not parse {cols} from {row}"
-                ) from exc
-            if not all(np.isfinite(vals)):
-                raise ValueError(f"{path}: line {line_no}: NaN or inf in {cols}: {vals}")
-            rows.append(vals)
+                vals.append(float(cell))
+            except ValueError:
+                raise ValueError(f"{path}: line {line_no}, column {c!r}: {cell!r} is not a number; "
+                                 f"expected {unit}") from None
+        if not all(np.isfinite(vals)):
+            raise ValueError(f"{path}: line {line_no}: NaN or inf in {cols}: {vals}")
+        rows.append(vals)
     if not rows:
-        raise ValueError(f"{path}: no position rows")
+        raise ValueError(f"{path}: no position rows (expected one row per image after the header)")
     return np.asarray(rows, dtype=np.float64), kind

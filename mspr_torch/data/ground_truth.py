@@ -72,6 +72,12 @@ def load_vpr_bench_mask(path: str | Path, n_query: int, n_reference: int) -> tor
 
     Returns:
         (Q, R) bool mask.
+
+    Raises:
+        FileNotFoundError: no file at ``path``.
+        ValueError: naming the file, when it is not a readable ``.npy`` array of rows, a
+            row is not ``[query_index, [reference indices]]`` of whole numbers, or a query
+            index lies outside 0..Q-1 (the row and the index named).
     """
     path = Path(path)
     if not path.is_file():
@@ -80,16 +86,16 @@ def load_vpr_bench_mask(path: str | Path, n_query: int, n_reference: int) -> tor
         rows = np.load(path, allow_pickle=True)
     except Exception as exc:  # numpy raises several types for corrupt files
         raise ValueError(f"could not read ground-truth file {path}: {exc}") from exc
+    if not isinstance(rows, np.ndarray) or rows.ndim == 0:
+        # a pickled dict or scalar, or an .npz archive: nothing to iterate row by row
+        raise ValueError(
+            f"{path}: expected an array of rows [query_index, [reference indices]], "
+            f"got {type(rows).__name__}{'' if not isinstance(rows, np.ndarray) else ' of shape ()'}"
+        )
     mask = torch.zeros(n_query, n_reference, dtype=torch.bool)
     n_clipped = 0
     for row_i, row in enumerate(rows):
-        try:
-            q = int(row[0])
-            refs = np.atleast_1d(np.asarray(row[1], dtype=np.int64))
-        except Exception as exc:
-            raise ValueError(
-                f"{path}: row {row_i} is not [query_index, [reference indices]]: {row!r}"
-            ) from exc
+        q, refs = _gt_row(path, row_i, row)
         if not 0 <= q < n_query:
             raise ValueError(
                 f"{path}: row {row_i} names query index {q}, outside 0..{n_query - 1} "
@@ -104,3 +110,24 @@ def load_vpr_bench_mask(path: str | Path, n_query: int, n_reference: int) -> tor
             stacklevel=2,
         )
     return mask
+
+
+def _gt_row(path: Path, row_i: int, row) -> tuple[int, np.ndarray]:
+    """(query index, (K,) int64 reference indices) of one ground-truth row, checked."""
+    try:
+        q_raw = np.asarray(row[0])
+        refs_raw = np.atleast_1d(np.asarray(row[1]))
+        if q_raw.ndim != 0 or refs_raw.ndim != 1:
+            raise ValueError("shape")
+        q_val = float(q_raw)
+        refs_f = refs_raw.astype(np.float64) if refs_raw.size else np.zeros(0)
+    except Exception as exc:
+        raise ValueError(
+            f"{path}: row {row_i} is not [query_index, [reference indices]]: {row!r}"
+        ) from exc
+    # Fractional indices would be truncated silently by an integer cast: refuse them.
+    if not q_val.is_integer() or not np.all(np.mod(refs_f, 1) == 0):
+        raise ValueError(
+            f"{path}: row {row_i} holds non-integer indices ({row!r}); expected whole frame numbers"
+        )
+    return int(q_val), refs_f.astype(np.int64)

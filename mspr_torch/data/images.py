@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import logging
 from pathlib import Path
 
 import cv2
 import numpy as np
+
+log = logging.getLogger(__name__)
 
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".ppm", ".pgm", ".tif", ".tiff")
 
@@ -24,12 +27,15 @@ def load_image(path: str | Path) -> np.ndarray:
         (H, W, 3) uint8 RGB array.
 
     Raises:
-        ImageDecodeError: the file is missing, empty or not a decodable image.
+        ImageDecodeError: the file is missing, unreadable, empty or not a decodable image.
     """
     path = Path(path)
     if not path.is_file():
         raise ImageDecodeError(f"image file not found: {path}")
-    data = np.fromfile(str(path), dtype=np.uint8)
+    try:
+        data = np.fromfile(str(path), dtype=np.uint8)
+    except OSError as err:  # permissions, I/O errors: name the file like a decoding failure
+        raise ImageDecodeError(f"could not read image {path}: {err.strerror or err}") from err
     img = cv2.imdecode(data, cv2.IMREAD_COLOR) if data.size else None
     if img is None:
         raise ImageDecodeError(
@@ -48,7 +54,14 @@ def list_images(folder: str | Path) -> list[Path]:
     folder = Path(folder)
     if not folder.is_dir():
         raise FileNotFoundError(f"image folder not found: {folder}")
-    files = [p for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES and p.is_file()]
+    named = [p for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES]
+    files = [p for p in named if p.is_file()]
+    if len(files) < len(named):
+        # a folder named like an image, or a dangling link: dropping it shifts the frame
+        # order, so say which
+        skipped = sorted(str(p.name) for p in set(named) - set(files))
+        log.warning("image folder %s: skipping %d entries that are not files: %s",
+                    folder, len(skipped), ", ".join(skipped[:5]) + (" ..." if len(skipped) > 5 else ""))
     if not files:
         raise FileNotFoundError(
             f"image folder {folder} holds no image (looked for {', '.join(IMAGE_SUFFIXES)})"

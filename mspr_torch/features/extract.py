@@ -5,7 +5,9 @@ features of a route are cached in one file keyed by the route's content
 fingerprint, the backbone class and its ``config()``, the output dimension and
 the cache format version. Files are written atomically
 (:func:`mspr_torch.files.atomic_open`) and verified on load (header, key, size,
-checksum); a stale or corrupt file is rebuilt with a logged warning.
+checksum, finite values); a stale or corrupt file is rebuilt with a logged warning
+naming it. Several processes may fill one cache at once: each writes its own temporary
+file and the last ``os.replace`` wins with a complete file.
 
 Cache file layout: 8-byte magic ``MSPRFEAT``, little-endian uint32 header length,
 a UTF-8 JSON header (format, key, shape, dtype, sha256 of the payload, and the key
@@ -96,7 +98,8 @@ def extract_features(
 
     Raises:
         mspr_torch.data.images.ImageDecodeError: a frame does not decode (names the file).
-        ValueError: bad arguments, or the backbone returns another shape than (B, D).
+        ValueError: bad arguments, the backbone returns another shape than (B, D), or NaN
+            or inf for a frame (the frame, the route and the file named).
     """
     if batch_size < 1:
         raise ValueError(f"batch_size must be >= 1, got {batch_size}")
@@ -164,6 +167,7 @@ def _compute(
                     f"{type(backbone).__name__} returned {tuple(y.shape)} for a batch of "
                     f"{len(batch)}, expected ({len(batch)}, out_dim={d})"
                 )
+            _check_finite_rows(y, start, route, backbone)
             out[start : start + len(batch)] = y.float().cpu()
             bar.update(len(batch))
     finally:
@@ -172,6 +176,24 @@ def _compute(
             ahead.shutdown(wait=True, cancel_futures=True)
             pool.shutdown(wait=True, cancel_futures=True)
     return out
+
+
+def _check_finite_rows(y: torch.Tensor, start: int, route: Route, backbone: Backbone) -> None:
+    """ValueError naming the first frame of a batch whose features hold NaN or inf.
+
+    Checked here, where the frame (and its file) is known, rather than downstream in PCA
+    or matching; such features are never cached.
+    """
+    rows = (~torch.isfinite(y)).any(dim=1)
+    if not bool(rows.any()):
+        return
+    i = start + int(rows.nonzero()[0])
+    frame = route.frames[i] if route.is_files else None
+    where = "" if frame is None else f" ({frame})"
+    raise ValueError(
+        f"{type(backbone).__name__} returned NaN or inf features for frame {i} of route "
+        f"{route.name!r}{where}; expected finite features"
+    )
 
 
 def write_cache(path: Path, feats: torch.Tensor, *, key: str, key_data: dict | None = None) -> None:
@@ -198,9 +220,13 @@ def read_cache(path: Path, *, key: str, shape: tuple[int, int]) -> torch.Tensor:
         (N, D) float32 CPU tensor.
 
     Raises:
-        CacheError: bad magic/header, another key or shape, wrong size, checksum mismatch.
+        CacheError: unreadable, bad magic/header, another key or shape, wrong size, checksum
+            mismatch, NaN or inf values.
     """
-    raw = Path(path).read_bytes()
+    try:
+        raw = Path(path).read_bytes()
+    except OSError as err:  # unreadable: rebuilt like a damaged file (the write names any failure)
+        raise CacheError(f"{path}: unreadable ({err.strerror or err})") from None
     pre = len(_MAGIC) + 4
     if len(raw) < pre or raw[: len(_MAGIC)] != _MAGIC:
         raise CacheError(f"{path} is not a feature cache file (bad magic)")
@@ -209,6 +235,8 @@ def read_cache(path: Path, *, key: str, shape: tuple[int, int]) -> torch.Tensor:
         header = json.loads(raw[pre : pre + hlen].decode())
     except (UnicodeDecodeError, json.JSONDecodeError) as err:
         raise CacheError(f"{path}: unreadable header ({err})") from None
+    if not isinstance(header, dict) or not isinstance(header.get("shape", []), list):
+        raise CacheError(f"{path}: header is not a feature cache header (expected a JSON object)")
     if header.get("format") != CACHE_FORMAT_VERSION:
         raise CacheError(f"{path}: format {header.get('format')}, expected {CACHE_FORMAT_VERSION}")
     if header.get("key") != key:
@@ -222,4 +250,7 @@ def read_cache(path: Path, *, key: str, shape: tuple[int, int]) -> torch.Tensor:
     if hashlib.sha256(body).hexdigest() != header.get("sha256"):
         raise CacheError(f"{path}: payload checksum mismatch (corrupt)")
     arr = np.frombuffer(body, dtype="<f4").reshape(shape)
+    bad = ~np.isfinite(arr).all(axis=1)
+    if bad.any():  # cached before extraction refused non-finite features
+        raise CacheError(f"{path}: features hold NaN or inf (first at frame {int(np.argmax(bad))})")
     return torch.from_numpy(arr.astype(np.float32))  # copy: writable, native order

@@ -85,11 +85,23 @@ class PCA(nn.Module):
 
         Returns:
             self, fitted (buffers on ``x``'s device).
+
+        Raises:
+            ValueError: ``x`` is not (N >= 2, D), holds NaN or inf (the first bad row and
+                column named), has zero variance, or has fewer than ``n_components`` dims.
         """
         if x.ndim != 2 or x.shape[0] < 2:
             raise ValueError(f"x must be (N, D) with N >= 2, got {tuple(x.shape)}")
-        if not torch.isfinite(x).all():
-            raise ValueError("x contains NaN or inf")
+        bad = ~torch.isfinite(x)
+        if bad.any():
+            rows = bad.any(dim=1).nonzero().flatten()
+            first = int(rows[0])
+            col = int(bad[first].nonzero()[0])
+            raise ValueError(
+                f"x contains NaN or inf: first at row (frame) {first}, column {col} "
+                f"({float(x[first, col])}); {rows.numel()} of {x.shape[0]} rows affected. "
+                f"PCA needs finite features"
+            )
         n = x.shape[0]
         x64 = x.to(torch.float64)
         mean = x64.mean(dim=0)

@@ -18,6 +18,7 @@ import numpy as np
 import torch
 
 from mspr_torch.data.route import RoutePair
+from mspr_torch.distances import check_finite_frames
 from mspr_torch.heads import HeadBank
 from mspr_torch.match import Match
 from mspr_torch.matching import (
@@ -205,8 +206,13 @@ def build_inputs(
         The MethodInputs.
 
     Raises:
-        ValueError: when no scale's window fits in the traverses.
+        ValueError: a traverse's features are not (N, P) with one row per frame, or hold
+            NaN or inf (the traverse and its first bad frame named); no scale's window fits
+            in the traverses.
     """
+    # Checked before centring: a traverse's mean would spread one NaN frame to all of them.
+    for role, route, feats in (("reference", pair.reference, reference), ("query", pair.query, query)):
+        _check_traverse_features(role, route.name, len(route), feats)
     reference, query = reference.to(device), query.to(device)
     bank = bank.to(device).eval()
     if center_traverses:
@@ -220,12 +226,17 @@ def build_inputs(
         q_seq, r_seq = query, reference
     sizes = _window_lengths(bank, resampled, pair, scale_unit)
     fits = [s for s in sizes if s <= min(len(q_seq), len(r_seq))]
+    if resampled is None:
+        lengths = f"{len(q_seq)} query, {len(r_seq)} reference frames"
+    else:  # name both counts: a slow query has many frames but few distance steps
+        lengths = (f"{len(q_seq)} query, {len(r_seq)} reference distance steps of "
+                   f"{resampled[0].step_m:.2f} m, from {len(pair.query)} and {len(pair.reference)} frames")
     if len(fits) < len(sizes):
-        log.warning("windows %s are longer than a traverse and are skipped", sorted(set(sizes) - set(fits)))
+        log.warning("windows %s are longer than a traverse (%s) and are skipped",
+                    sorted(set(sizes) - set(fits)), lengths)
     if not fits:
         raise ValueError(
-            f"every scale window {sizes} is longer than the traverses ({len(q_seq)} query, "
-            f"{len(r_seq)} reference frames after resampling); use smaller scales"
+            f"every scale window {sizes} is longer than the traverses ({lengths}); use smaller scales"
         )
     with torch.inference_mode():
         learned = tuple(
@@ -248,6 +259,14 @@ def build_inputs(
             log.info("speed hypotheses %s (reference frames per query frame)",
                      ", ".join(f"{v:.2f}" for v in speed_search.speeds))
     return MethodInputs(pair, query, reference, bank, matcher, learned, euclidean, resampled, device, active)
+
+
+def _check_traverse_features(role: str, name: str, n_frames: int, feats: torch.Tensor) -> None:
+    """ValueError unless ``feats`` are (n_frames, P) finite floats, naming the traverse."""
+    what = f"{role} features of traverse {name!r}"
+    check_finite_frames(what, feats)
+    if feats.ndim != 2 or feats.shape[0] != n_frames:
+        raise ValueError(f"{what} must be ({n_frames}, P), one row per frame, got {tuple(feats.shape)}")
 
 
 def _window_lengths(

@@ -32,6 +32,7 @@ from mspr_torch.pipeline.stages import (
     trainer_kwargs,
     training_views,
 )
+from mspr_torch.files import exclusive_dir_lock, remove_leftover_temp_files
 from mspr_torch.report import export_run
 from mspr_torch.training import load_head_checkpoint, train_heads
 
@@ -45,7 +46,23 @@ def train(cfg: DictConfig) -> float:
         The multi-scale method's recall at 100 % precision (the sweep objective).
     """
     out = Path(cfg.paths.output_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    # One run per output directory: a second one refuses before it reads or writes anything.
+    with exclusive_dir_lock(out, what="run"):
+        _sweep_leftovers(out)
+        return _train(cfg, out)
+
+
+def _sweep_leftovers(out: Path) -> None:
+    """Remove the temporary files killed runs left in the run's own folders (lock held).
+
+    Not recursive: a cache_dir inside the output dir may hold another run's live temp file.
+    """
+    for folder in (out, out / "heads", out / "heads" / "checkpoints", out / "plots"):
+        for path in remove_leftover_temp_files(folder, recursive=False):
+            log.info("removed %s, left by a killed run", path)
+
+
+def _train(cfg: DictConfig, out: Path) -> float:
     device = resolve_device(cfg.device)
     torch.manual_seed(int(cfg.seed))
     pair: RoutePair = instantiate(cfg.dataset)
@@ -102,7 +119,12 @@ def evaluate(cfg: DictConfig) -> float:
     saved = OmegaConf.create(run_state(ckpt.extra_state, ckpt_path, "config"))
     cfg = merge_saved_config(cfg, saved, ckpt_path)
     out = Path(cfg.paths.output_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    with exclusive_dir_lock(out, what="evaluation"):
+        _sweep_leftovers(out)
+        return _evaluate(cfg, out, ckpt_path, ckpt)
+
+
+def _evaluate(cfg: DictConfig, out: Path, ckpt_path: Path, ckpt) -> float:
     device = resolve_device(cfg.device)
     torch.manual_seed(int(cfg.seed))
     pair: RoutePair = instantiate(cfg.dataset)

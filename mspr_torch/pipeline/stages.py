@@ -72,7 +72,8 @@ def compute_features(
         raise ValueError(
             f"the checkpoint's PCA expects {pca.in_dim}-d backbone features but "
             f"features={cfg.features.name} gives {backbone.out_dim}-d features; use the "
-            f"checkpoint's backbone or set refit_pca=true"
+            f"checkpoint's backbone (drop the features override), or, when fine-tuning with "
+            f"init_from, set refit_pca=true"
         )
     pca = pca.float()
     return Features(pca(ref_raw.float()), pca(qry_raw.float()), pca, backbone.out_dim)

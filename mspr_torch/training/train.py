@@ -29,6 +29,7 @@ import hashlib
 import io
 import json
 import logging
+import os
 import pickle
 import re
 import warnings
@@ -40,6 +41,7 @@ from typing import Any, Mapping, Sequence
 import lightning as L
 import torch
 from lightning.pytorch.callbacks import EarlyStopping, ModelCheckpoint
+from lightning.pytorch.plugins.io import TorchCheckpointIO
 from lightning.pytorch.loggers import CSVLogger
 
 from mspr_torch.files import atomic_write_bytes, atomic_write_json
@@ -370,13 +372,14 @@ def train_heads(
     except ImportError:
         pass
     pl_trainer = L.Trainer(
+        plugins=[AtomicCheckpointIO()],
         **trainer_kwargs,
         default_root_dir=output_dir,
         callbacks=[checkpoint, last_checkpoint, stopper],
         logger=loggers,
     )
     last = ckpt_dir / "last.ckpt"
-    ckpt_path = str(last) if resume and last.is_file() else None
+    ckpt_path = _resume_point(last) if resume else None
     if ckpt_path:
         log.info("resuming head training from %s", last)
     with warnings.catch_warnings():
@@ -395,6 +398,35 @@ def train_heads(
         "fingerprint": fingerprint,
     })
     return load_head_bank(best, in_dim, map_location=ref_features.device)
+
+
+class AtomicCheckpointIO(TorchCheckpointIO):
+    """Lightning's checkpoint writer, through :func:`mspr_torch.files.atomic_write_bytes`.
+
+    Lightning saves into a temp file and moves it, which is a copy (cut short by a kill)
+    when the temp folder is on another file system, with no fsync; this writes a unique
+    temp file beside the checkpoint, fsyncs it and renames it into place.
+    """
+
+    def save_checkpoint(self, checkpoint: dict[str, Any], path: Any, storage_options: Any = None) -> None:
+        if storage_options is not None:
+            raise TypeError(f"AtomicCheckpointIO takes no storage_options, got {storage_options!r}")
+        buf = io.BytesIO()
+        torch.save(checkpoint, buf)
+        atomic_write_bytes(path, buf.getvalue())
+
+
+def _resume_point(last: Path) -> str | None:
+    """``last.ckpt`` if it is a whole archive; a damaged one is set aside and training restarts."""
+    if not last.is_file():
+        return None
+    if _intact_archive(last):
+        return str(last)
+    damaged = last.with_name(last.name + ".damaged")
+    os.replace(last, damaged)
+    log.warning("resume point %s is damaged (truncated or corrupt); moved it to %s and training "
+                "starts again from the beginning", last, damaged.name)
+    return None
 
 
 def _read_done(path: Path) -> dict[str, Any] | None:

@@ -15,7 +15,6 @@ import logging
 import os
 import pickle
 import shlex
-import shutil
 
 import pytest
 import torch
