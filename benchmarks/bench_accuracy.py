@@ -18,7 +18,6 @@ import json
 import logging
 import os
 import platform
-import re
 import sys
 import time
 from pathlib import Path
@@ -29,7 +28,7 @@ sys.path.insert(0, str(ROOT))
 from hydra import compose, initialize_config_dir  # noqa: E402
 
 import mspr_torch.pipeline as pipeline  # noqa: E402
-from mspr_torch.files import atomic_open  # noqa: E402
+from mspr_torch.files import atomic_open, write_marked_block  # noqa: E402
 
 PAIRS = {
     "gp_dl_dr": ["dataset=gardens_point", "dataset.reference=day_left", "dataset.query=day_right"],
@@ -124,15 +123,9 @@ def main() -> None:
     print(f"\n{machine}")
     if args.update_readme:
         readme = ROOT / "README.md"
-        text = readme.read_text()
-        block = (f"{README_BEGIN}\n{table}\n\n<sub>`{machine['command']}` — {machine['cores']} CPU cores, "
-                 f"torch {machine['torch']}, {machine['seconds']:.0f} s.</sub>\n{README_END}")
-        if README_BEGIN in text:
-            text = re.sub(f"{re.escape(README_BEGIN)}.*?{re.escape(README_END)}", lambda _: block, text, flags=re.S)
-        else:
-            text += f"\n{block}\n"
-        with atomic_open(readme) as f:
-            f.write(text)
+        write_marked_block(readme, README_BEGIN, README_END,
+                           f"{table}\n\n<sub>`{machine['command']}` — {machine['cores']} CPU cores, "
+                           f"torch {machine['torch']}, {machine['seconds']:.0f} s.</sub>")
         print(f"updated {readme}")
 
 

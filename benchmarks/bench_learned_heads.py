@@ -24,7 +24,6 @@ import json
 import logging
 import os
 import platform
-import re
 import sys
 import time
 from pathlib import Path
@@ -36,7 +35,7 @@ from hydra import compose, initialize_config_dir  # noqa: E402
 from hydra.utils import instantiate  # noqa: E402
 
 import mspr_torch.pipeline.recipes as recipes  # noqa: E402
-from mspr_torch.files import atomic_open, atomic_write_json  # noqa: E402
+from mspr_torch.files import atomic_write_json, write_marked_block  # noqa: E402
 from mspr_torch.paths import data_root  # noqa: E402
 from mspr_torch.studies import (  # noqa: E402
     bootstrap_indices,
@@ -181,15 +180,9 @@ def main() -> None:
     print(f"\n{machine}")
     if args.update_readme:
         readme = ROOT / "README.md"
-        text = readme.read_text()
-        block = (f"{README_BEGIN}\n{table}\n\n<sub>`{machine['command']}` — {machine['cores']} CPU cores, "
-                 f"torch {machine['torch']}, Gist features, {machine['seconds']:.0f} s.</sub>\n{README_END}")
-        if README_BEGIN in text:
-            text = re.sub(f"{re.escape(README_BEGIN)}.*?{re.escape(README_END)}", lambda _: block, text, flags=re.S)
-        else:
-            text += f"\n{block}\n"
-        with atomic_open(readme) as f:
-            f.write(text)
+        write_marked_block(readme, README_BEGIN, README_END,
+                           f"{table}\n\n<sub>`{machine['command']}` — {machine['cores']} CPU cores, "
+                           f"torch {machine['torch']}, Gist features, {machine['seconds']:.0f} s.</sub>")
         print(f"updated {readme}")
 
 

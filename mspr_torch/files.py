@@ -21,6 +21,7 @@ import errno
 import fcntl
 import json
 import os
+import re
 import shutil
 import tempfile
 from collections.abc import Iterator
@@ -207,3 +208,20 @@ def _read_holder(fd: int) -> str:
         return os.pread(fd, 32, 0).decode(errors="replace").strip()
     except OSError:
         return ""
+
+
+def write_marked_block(path: str | Path, begin: str, end: str, body: str) -> None:
+    """Put ``body`` between the marker lines ``begin`` and ``end`` of a text file, atomically.
+
+    The markers and everything between them are replaced; a file without them gets the
+    block appended. Used by the benchmarks that regenerate the README's tables.
+    """
+    path = Path(path)
+    text = path.read_text()
+    block = f"{begin}\n{body}\n{end}"
+    if begin in text:
+        text = re.sub(f"{re.escape(begin)}.*?{re.escape(end)}", lambda _: block, text, flags=re.S)
+    else:
+        text += f"\n{block}\n"
+    with atomic_open(path) as f:
+        f.write(text)
