@@ -9,6 +9,7 @@ defaults:
   - verification: coarse_to_fine
   - methods: default
   - baselines: seqslam
+  - svm: default          # the SVM arrays of svm_multi_scale / svm_single_scale (svm=paper: as published)
   - eval: default
   - _self_
 
@@ -20,9 +21,13 @@ paths:
   cache_dir: ${oc.env:MSPR_CACHE_DIR,${mspr_project_root:}/.cache/features}
 
 pipeline:
-  # Subtract each traverse's own mean feature before matching (normalises global
-  # appearance change between traverses; the reference is already centred by PCA).
-  center_per_traverse: true
+  # Subtract each traverse's mean feature before matching (normalises global appearance
+  # change between traverses). causal: each query frame minus the running mean of the
+  # frames up to it, what a robot has (default) | offline: minus the whole query's mean,
+  # future frames included (marked in metrics.json) | none.
+  center_per_traverse: causal
+  # causal: the running mean starts at the reference's mean with this weight in frames.
+  centring_warmup_frames: 20
   # Resample both traverses to uniform distance steps before sequence matching when
   # both carry odometry/positions: auto (median reference step), metres, or null (off).
   resample_step_m: auto

@@ -1,5 +1,12 @@
 """Distances, sequence costs and single-scale sequence recognition (Chen et al. 2016, §3.5)."""
 
+from mspr_torch.matching.centring import (
+    CENTRING_MODES,
+    RunningCentring,
+    causal_centre,
+    centre_pair,
+    centring_mode,
+)
 from mspr_torch.matching.distances import (
     CenteredPair,
     center_per_traverse,
@@ -10,6 +17,7 @@ from mspr_torch.matching.distances import (
 from mspr_torch.matching.resample import ResampledTraverse, match_to_frames, resample_by_distance
 from mspr_torch.matching.sequence import sequence_cost, sequence_cost_speeds, speed_offsets
 from mspr_torch.matching.single_scale import (
+    ScaleDistances,
     ScaleEmbeddings,
     ScaleMatch,
     SequenceMatcher,
@@ -28,8 +36,14 @@ from mspr_torch.matching.speeds import (
 )
 
 __all__ = [
+    "CENTRING_MODES",
     "CenteredPair",
+    "RunningCentring",
+    "causal_centre",
+    "centre_pair",
+    "centring_mode",
     "ResampledTraverse",
+    "ScaleDistances",
     "ScaleEmbeddings",
     "ScaleMatch",
     "SequenceMatcher",

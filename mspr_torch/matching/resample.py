@@ -32,12 +32,17 @@ class ResampledTraverse:
     step_m: float
 
 
-def resample_by_distance(distance_m: np.ndarray | torch.Tensor, step_m: float) -> ResampledTraverse:
+def resample_by_distance(
+    distance_m: np.ndarray | torch.Tensor, step_m: float, *, causal: bool = False
+) -> ResampledTraverse:
     """Nearest frame at every ``step_m`` metres along a traverse.
 
     Args:
         distance_m: (N,) non-decreasing distance travelled in metres.
         step_m: resampling step in metres (> 0).
+        causal: for a query driven online: each step shows the last frame at or before
+            it, and each frame takes the last step at or before it, so no frame's answer
+            waits for a later frame (the nearest frame may be the next one).
 
     Returns:
         ResampledTraverse with N' = floor(total / step_m) + 1 steps.
@@ -52,8 +57,12 @@ def resample_by_distance(distance_m: np.ndarray | torch.Tensor, step_m: float) -
     dist = dist - dist[0]
     n_steps = int(torch.floor(dist[-1] / step_m).item()) + 1
     grid = torch.arange(n_steps, dtype=torch.float64) * step_m
-    frames = _nearest(dist, grid)
-    step_of_frame = _nearest(grid, dist)
+    if causal:
+        frames = torch.searchsorted(dist, grid, right=True) - 1  # dist[0] = 0 <= every grid point
+        step_of_frame = torch.searchsorted(grid, dist, right=True) - 1
+    else:
+        frames = _nearest(dist, grid)
+        step_of_frame = _nearest(grid, dist)
     return ResampledTraverse(frames=frames, step_of_frame=step_of_frame, step_m=float(step_m))
 
 

@@ -128,6 +128,61 @@ class ScaleEmbeddings:
     def n_heads(self) -> int:
         return self.query.shape[0]
 
+    @property
+    def device(self) -> torch.device:
+        return self.query.device
+
+    @property
+    def dtype(self) -> torch.dtype:
+        return self.query.dtype
+
+
+@dataclass(frozen=True)
+class ScaleDistances:
+    """One scale's frame distances, already computed (the streaming localiser's rows).
+
+    Everything :class:`SequenceMatcher` and the verifiers do with a
+    :class:`ScaleEmbeddings` they do with these rows, which must be the distances
+    :meth:`SequenceMatcher.frame_distances` gives for the scale's embeddings.
+
+    Attributes:
+        size: S, window length in frames.
+        dist: (M, Q, R) distances of Q query frames to every reference frame per head.
+    """
+
+    size: int
+    dist: torch.Tensor
+
+    def __post_init__(self) -> None:
+        d = self.dist
+        if not isinstance(d, torch.Tensor) or d.ndim != 3:
+            raise ValueError("ScaleDistances: dist must be an (M, Q, R) tensor")
+        if not isinstance(self.size, int) or not 1 <= self.size <= min(d.shape[1], d.shape[2]):
+            raise ValueError(
+                f"ScaleDistances: size must be an int in 1..min(Q, R) = {min(d.shape[1], d.shape[2])}, "
+                f"got {self.size!r}"
+            )
+
+    @property
+    def n_query(self) -> int:
+        return self.dist.shape[1]
+
+    @property
+    def n_ref(self) -> int:
+        return self.dist.shape[2]
+
+    @property
+    def n_heads(self) -> int:
+        return self.dist.shape[0]
+
+    @property
+    def device(self) -> torch.device:
+        return self.dist.device
+
+    @property
+    def dtype(self) -> torch.dtype:
+        return self.dist.dtype
+
 
 @dataclass(frozen=True)
 class ScaleMatch:
@@ -305,9 +360,14 @@ class SequenceMatcher(nn.Module):
         _check_stride(self.stride, size)
         return torch.arange(0, n_query - size + 1, self.stride, device=device)
 
-    def distance_rows(self, scale: ScaleEmbeddings, rows: torch.Tensor | slice) -> torch.Tensor:
+    def distance_rows(self, scale: ScaleEmbeddings | ScaleDistances, rows: torch.Tensor | slice) -> torch.Tensor:
         """(M, n, R) normalised squared distances of the selected query frames to all references."""
-        dist = pairwise_sq_dist(scale.query[:, rows], scale.ref)
+        if isinstance(scale, ScaleDistances):
+            return scale.dist[:, rows]
+        return self._normalise(pairwise_sq_dist(scale.query[:, rows], scale.ref))
+
+    def _normalise(self, dist: torch.Tensor) -> torch.Tensor:
+        """(M, n, R) squared distances -> the normalised distances (per query row)."""
         if self.local_contrast_window is not None:
             dist = sliding_zscore(dist, self.local_contrast_window)
         if self.zscore_rows:
@@ -340,21 +400,42 @@ class SequenceMatcher(nn.Module):
         size, n_r = scale.size, scale.n_ref
         have = n_out + size - 1  # query rows the windows cover
         n = block_rows(n_out, size)
-        acc = accumulation_dtype(scale.query.dtype)
-        buf, work = ws.get(scale.n_heads, n, width, acc, scale.query.device)
+        acc = accumulation_dtype(scale.dtype)
+        buf, work = ws.get(scale.n_heads, n, width, acc, scale.device)
         u = buf[:, :, :n_r]  # [M, n, R], row stride = width
-        if ref_aug is not None:
-            q_aug = augment_query(scale.query[:, w0 : w0 + have].to(acc))  # [M, have, E+2]
-            sq_dist_from_augmented(q_aug, ref_aug, out=u[:, :have])
+        if isinstance(scale, ScaleDistances):
+            u[:, :have] = scale.dist[:, w0 : w0 + have]
         else:
-            u[:, :have] = self.distance_rows(scale, slice(w0, w0 + have))
+            u[:, :have] = self.frame_distances(scale, scale.query[:, w0 : w0 + have], ref_aug)
         u[:, have:] = 0
         return window_sums_(u, work[:, :, :n_r], size, n_out)
 
-    def _ref_aug(self, scale: ScaleEmbeddings) -> torch.Tensor | None:
+    def frame_distances(
+        self, scale: ScaleEmbeddings, query: torch.Tensor, ref_aug: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        """The distances that sequence sums add up, of some query embeddings.
+
+        Args:
+            scale: the scale (its references). query: (M, n, E) query embeddings.
+            ref_aug: :meth:`reference_terms` of the scale (computed when None).
+
+        Returns:
+            (M, n, R) distances in the accumulation dtype (:func:`accumulation_dtype`).
+        """
+        acc = accumulation_dtype(scale.dtype)
         if not self._plain_distances():
+            return self._normalise(pairwise_sq_dist(query, scale.ref)).to(acc)
+        ref_aug = self.reference_terms(scale) if ref_aug is None else ref_aug
+        return sq_dist_from_augmented(augment_query(query.to(acc)), ref_aug)  # [M, n, R]
+
+    def reference_terms(self, scale: ScaleEmbeddings) -> torch.Tensor:
+        """(M, R, E + 2) the scale's references augmented for one matrix product per head."""
+        return augment_ref(scale.ref.to(accumulation_dtype(scale.ref.dtype)))
+
+    def _ref_aug(self, scale: ScaleEmbeddings | ScaleDistances) -> torch.Tensor | None:
+        if not self._plain_distances() or isinstance(scale, ScaleDistances):
             return None
-        return augment_ref(scale.ref.to(accumulation_dtype(scale.ref.dtype)))  # [M, R, E+2]
+        return self.reference_terms(scale)  # [M, R, E+2]
 
     def window_costs(
         self, scale: ScaleEmbeddings, starts: torch.Tensor, *, normalise_windows: bool = False
@@ -400,7 +481,7 @@ class SequenceMatcher(nn.Module):
         if normalise_windows:
             seq = zscore_rows(seq, out=seq)
         cost, choice = _best_over_heads(seq)
-        return cost.to(scale.query.dtype), choice
+        return cost.to(scale.dtype), choice
 
     def windows_per_chunk(self) -> int:
         """Query windows per chunk, so that a chunk spans about ``chunk_rows`` query rows."""

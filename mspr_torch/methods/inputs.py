@@ -26,7 +26,7 @@ from mspr_torch.matching import (
     ScaleEmbeddings,
     SequenceMatcher,
     SpeedSearch,
-    center_per_traverse,
+    centre_pair,
     match_to_frames,
     query_steps,
     query_steps_along,
@@ -183,7 +183,8 @@ def build_inputs(
     matcher: SequenceMatcher,
     device: torch.device,
     *,
-    center_traverses: bool = True,
+    centring: str = "causal",
+    centring_warmup_frames: float = 0.0,
     resample_step_m: float | str | None = "auto",
     scale_unit: str = "frames",
     speed_search: SpeedSearch | None = None,
@@ -196,7 +197,10 @@ def build_inputs(
         bank: the trained heads.
         matcher: the sequence matcher (``conf/matching``).
         device: where matching runs.
-        center_traverses: subtract each traverse's own mean feature.
+        centring: "causal" (each query frame minus the running mean of the frames up
+            to it), "offline" (minus the whole query's mean) or "none"; the reference
+            is centred on its own mean unless "none" (:mod:`mspr_torch.matching.centring`).
+        centring_warmup_frames: the causal running mean's prior weight in frames.
         resample_step_m: distance step of the resampling: "auto" (median reference
             step), metres, or None (off).
         scale_unit: "frames" or "metres", the unit of the bank's scale sizes.
@@ -215,9 +219,9 @@ def build_inputs(
         _check_traverse_features(role, route.name, len(route), feats)
     reference, query = reference.to(device), query.to(device)
     bank = bank.to(device).eval()
-    if center_traverses:
-        query, reference = center_per_traverse(query, reference)
-    resampled = _resampling(pair, resample_step_m)
+    query, reference = centre_pair(query, reference, centring, centring_warmup_frames)
+    # offline: the whole query is known, its frames may take their nearest step (even a later frame)
+    resampled = _resampling(pair, resample_step_m, causal_query=centring != "offline")
     if resampled is not None:
         q_seq, r_seq = query[resampled[0].frames.to(device)], reference[resampled[1].frames.to(device)]
         log.info("sequence matching on %d x %d distance steps of %.2f m",
@@ -286,7 +290,7 @@ def _window_lengths(
 
 
 def _resampling(
-    pair: RoutePair, step_m: float | str | None
+    pair: RoutePair, step_m: float | str | None, causal_query: bool = True
 ) -> tuple[ResampledTraverse, ResampledTraverse] | None:
     if step_m in (None, False, "none", "off"):
         return None
@@ -299,4 +303,5 @@ def _resampling(
         step_m = float(np.median(np.diff(d_ref)))
         if not step_m > 0:
             return None
-    return resample_by_distance(d_qry, float(step_m)), resample_by_distance(d_ref, float(step_m))
+    return (resample_by_distance(d_qry, float(step_m), causal=causal_query),
+            resample_by_distance(d_ref, float(step_m)))

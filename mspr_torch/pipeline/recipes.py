@@ -18,9 +18,11 @@ from mspr_torch.data.route import RoutePair
 from mspr_torch.pipeline.checkpoints import (
     checkpoint_file,
     merge_saved_config,
+    method_states,
     pca_from_state,
     publish_checkpoint,
     run_state,
+    store_method_states,
 )
 from mspr_torch.pipeline.stages import (
     compare_methods,
@@ -28,6 +30,7 @@ from mspr_torch.pipeline.stages import (
     objective,
     resolve_device,
     run_info,
+    stream_state,
     tilings_for,
     trainer_kwargs,
     training_views,
@@ -100,10 +103,15 @@ def _train(cfg: DictConfig, out: Path) -> float:
             "pca": {k: v.cpu() for k, v in feats.pca.state_dict().items()},
             "config": OmegaConf.to_container(cfg, resolve=False),
             "backbone_dim": feats.backbone_dim,
+            # what mspr_torch.online.Localiser needs besides the heads
+            "stream": stream_state(pair, feats),
         },
     )
     publish_checkpoint(out)
-    scored = compare_methods(cfg, pair, feats, bank, device)
+    # methods that train on the reference (SVM arrays) reuse what init_from trained on the same
+    trained = method_states(init.extra_state) if init is not None else {}
+    scored = compare_methods(cfg, pair, feats, bank, device, trained=trained)
+    store_method_states(out, trained)
     export_run(instantiate(cfg.eval), out, pair, scored, run_info(cfg))
     return objective(cfg, scored)
 
@@ -134,6 +142,6 @@ def _evaluate(cfg: DictConfig, out: Path, ckpt_path: Path, ckpt) -> float:
         raise ValueError(
             f"{ckpt_path}: heads take {ckpt.bank.in_dim}-d features, PCA gives {feats.pca.out_dim}-d"
         )
-    scored = compare_methods(cfg, pair, feats, ckpt.bank, device)
+    scored = compare_methods(cfg, pair, feats, ckpt.bank, device, trained=method_states(ckpt.extra_state))
     export_run(instantiate(cfg.eval), out, pair, scored, run_info(cfg))
     return objective(cfg, scored)

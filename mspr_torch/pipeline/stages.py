@@ -21,6 +21,7 @@ from mspr_torch.features.extract import extract_features
 from mspr_torch.features.pca import PCA
 from mspr_torch.heads import HeadBank
 from mspr_torch.methods import build_inputs, run_methods
+from mspr_torch.matching import centring_mode
 from mspr_torch.scales import Tiling, build_tilings
 from mspr_torch.training import HeadTraining
 
@@ -107,10 +108,19 @@ def training_views(
     views = []
     for route in routes:
         view = feats.pca(extract_features(route, backbone, **kwargs).float())  # (R, P)
-        if bool(cfg.pipeline.center_per_traverse):
+        if centring_mode(cfg.pipeline.center_per_traverse) != "none":
+            # training data, not the query: the whole view's mean is fair to use
             view = view - view.mean(0, keepdim=True) + ref_mean
         views.append(view)
     return torch.stack(views)
+
+
+def stream_state(pair: RoutePair, feats: Features) -> dict[str, Any]:
+    """The checkpoint block a streaming localiser needs: the reference's PCA features and image shape."""
+    return {
+        "reference_features": feats.reference.cpu(),
+        "frame_shape": [int(v) for v in pair.reference.image(0).shape],
+    }
 
 
 def trainer_kwargs(cfg: DictConfig, device: torch.device) -> dict[str, Any]:
@@ -136,7 +146,8 @@ def tilings_for(cfg: DictConfig, scales, pair: RoutePair) -> list[Tiling]:
 
 
 def compare_methods(
-    cfg: DictConfig, pair: RoutePair, feats: Features, bank: HeadBank, device: torch.device
+    cfg: DictConfig, pair: RoutePair, feats: Features, bank: HeadBank, device: torch.device,
+    trained: dict | None = None,
 ) -> RunEvaluation:
     """Run every method of ``cfg.methods`` on the same inputs and score each.
 
@@ -144,23 +155,34 @@ def compare_methods(
         cfg: the run config (``methods``, ``matching``, ``pipeline``, ``scales.unit``).
         pair: the route pair. feats: PCA features of both traverses.
         bank: the trained heads. device: where matching runs.
+        trained: state of methods that train on the reference (the SVM arrays), reused
+            where it fits and added to; saved with the checkpoint. None: not kept.
     """
     inputs = build_inputs(
         pair, feats.reference, feats.query, bank, instantiate(cfg.matching), device,
-        center_traverses=bool(cfg.pipeline.center_per_traverse),
+        centring=centring_mode(cfg.pipeline.center_per_traverse),
+        centring_warmup_frames=float(cfg.pipeline.get("centring_warmup_frames", 0.0)),
         resample_step_m=cfg.pipeline.resample_step_m,
         scale_unit=cfg.scales.unit,
         speed_search=instantiate(cfg.speed_search) if cfg.get("speed_search") else None,
     )
     methods = {name: instantiate(node) for name, node in cfg.methods.items()}
+    for method in methods.values():
+        if trained is not None and hasattr(method, "attach_store"):
+            method.attach_store(trained)
     return evaluate_run(run_methods(methods, inputs), pair)
 
 
 def run_info(cfg: DictConfig) -> dict[str, Any]:
     """The ``run`` block of ``metrics.json``: what produced the figures."""
     scales = OmegaConf.to_container(cfg.scales, resolve=True)
+    centring = centring_mode(cfg.pipeline.center_per_traverse)
     return {
         "features": cfg.features.name,
+        # "offline": figures use whole-query statistics a robot does not have yet
+        "query_statistics": "offline" if centring == "offline" else "causal",
+        "query_centring": centring,
+        "centring_warmup_frames": float(cfg.pipeline.get("centring_warmup_frames", 0.0)),
         "scales": scales.get("scales", {}).get("records"),
         "scale_unit": scales.get("unit"),
         "seed": int(cfg.seed),

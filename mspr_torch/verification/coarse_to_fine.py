@@ -20,6 +20,7 @@ from torch import nn
 
 from mspr_torch.match import Match
 from mspr_torch.matching.single_scale import (
+    ScaleDistances,
     ScaleEmbeddings,
     ScaleMatch,
     SequenceMatcher,
@@ -103,11 +104,11 @@ class CoarseToFine(nn.Module):
             if (s.n_query, s.n_ref) != (
                 first.n_query,
                 first.n_ref,
-            ) or s.query.device != first.query.device:
+            ) or s.device != first.device:
                 raise ValueError(
                     f"all scales must cover the same traverses on one device: scale {s.size} has "
-                    f"(Q, R) = ({s.n_query}, {s.n_ref}) on {s.query.device}, scale {first.size} has "
-                    f"({first.n_query}, {first.n_ref}) on {first.query.device}"
+                    f"(Q, R) = ({s.n_query}, {s.n_ref}) on {s.device}, scale {first.size} has "
+                    f"({first.n_query}, {first.n_ref}) on {first.device}"
                 )
             if s.size == first.size:
                 raise ValueError(f"scale sizes must be distinct, got {s.size} twice")
@@ -115,22 +116,27 @@ class CoarseToFine(nn.Module):
 
     def forward(
         self,
-        scales: Sequence[ScaleEmbeddings],
+        scales: Sequence[ScaleEmbeddings | ScaleDistances],
         *,
         hierarchy_sizes: Sequence[int] | None = None,
         max_scales: torch.Tensor | None = None,
+        last_window_only: bool = False,
     ) -> MultiScaleMatch:
         """Verify the smallest scale's hypotheses with the coarser scales.
 
         Args:
             scales: one ScaleEmbeddings per scale (any order; query (M, Q, E), ref
-                (M, R, E), all with the same Q and R).
+                (M, R, E), all with the same Q and R), or one ScaleDistances each
+                (the (M, Q, R) distances of those embeddings).
             hierarchy_sizes: the window lengths of the whole hierarchy when some of its
                 longest scales are left out of ``scales`` (e.g. longer than this query):
                 a partial hierarchy counts them as absent everywhere. None: ``scales``.
             max_scales: optional (Q,) long, the most scales (the smallest first) a
                 window anchored at each query frame may use, e.g. so that hypotheses
                 compared frame by frame use the same scales.
+            last_window_only: verify only the last fine window (the streaming
+                localiser's current frame); every other frame gets no answer. Each
+                window is verified on its own, so its answer is the one it gets among all.
 
         Returns:
             MultiScaleMatch (final Match over the Q query frames, per-scale hypotheses).
@@ -139,9 +145,11 @@ class CoarseToFine(nn.Module):
         mt = self.matcher
         fine = scales[0]
         s1, n_q, n_r = fine.size, fine.n_query, fine.n_ref
-        dev, dtype = fine.query.device, fine.query.dtype
+        dev, dtype = fine.device, fine.dtype
         alpha = [anchor_offset(s.size, mt.anchor) for s in scales]
         starts1 = mt.window_starts(s1, n_q, dev)  # (K,)
+        if last_window_only:
+            starts1 = starts1[-1:]
         anchors = starts1 + alpha[0]
         # Scales whose window fits around each anchor. A window of S frames fits when
         # anchor >= alpha(S) and anchor + S - alpha(S) <= Q; both bounds grow with S

@@ -45,7 +45,7 @@ def traverses():
 def run(pair, ref, qry, speed_search):
     bank = HeadBank([Scale(size=s, offsets=1) for s in SIZES], in_dim=DIM)
     inputs = build_inputs(pair, ref, qry, bank, SequenceMatcher(), torch.device("cpu"),
-                          center_traverses=False, speed_search=speed_search)
+                          centring="none", speed_search=speed_search)
     ms = MultiScale(verifier=CoarseToFine).run("multi_scale", inputs).results[0]
     singles = SingleScales().run("single_scale", inputs).results
     best_single = max((evaluate_match(r.match, pair.ground_truth) for r in singles if r.name != "single_scale"),

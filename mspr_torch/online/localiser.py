@@ -1,0 +1,291 @@
+"""The robot's entry point: one camera frame in, one answer out, as the query is driven.
+
+A :class:`Localiser` holds a trained run (backbone, PCA, heads, the reference's
+features) and, as state, only what the next answer needs: the running mean of the
+query frames seen so far (causal centring, :mod:`mspr_torch.matching.centring`) and,
+per scale, the distance rows of the last S_max frames to every reference frame under
+each head. Each step computes the new frame's rows (one matrix product per head, as
+batch matching does) and verifies the window that ends at the new frame with the
+batch verifier itself (:class:`~mspr_torch.verification.CoarseToFine` on
+:class:`~mspr_torch.matching.ScaleDistances`, ``last_window_only``): every window is
+verified on its own, so the answer is the batch pipeline's causal answer for that
+frame (tested frame by frame).
+
+    loc = Localiser.from_checkpoint("outputs/train/<run>")
+    for image in camera:
+        result = loc.step(image)       # result.index: reference frame or None
+
+Streaming matches frames as they come, at equal speed: the speed search of batch runs
+(:mod:`mspr_torch.matching.speeds`) and distance resampling are not streamed.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from hydra.utils import instantiate
+from omegaconf import OmegaConf
+
+from mspr_torch.features.base import Backbone, to_tensor
+from mspr_torch.features.pca import PCA
+from mspr_torch.heads import HeadBank
+from mspr_torch.matching import RunningCentring, ScaleDistances, ScaleEmbeddings, SequenceMatcher, centring_mode
+from mspr_torch.matching.sequence import accumulation_dtype
+from mspr_torch.verification import CoarseToFine
+from mspr_torch.verification.rules import overlaps
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class StepResult:
+    """The answer for one query frame.
+
+    Attributes:
+        frame: t, the query frame's number (0 for the first frame given).
+        index: the matched reference frame, or None (too few frames for the smallest
+            window, or not confident enough for ``threshold``).
+        confidence: the batch evaluation's score of this answer, a cost (lower = more
+            confident; +inf without an answer): the value the PR curves sweep.
+        accepted: whether ``confidence`` passes the localiser's threshold (True when it
+            has none and there is an answer).
+        candidate: the best reference frame whatever the threshold (-1: none).
+        scales: window lengths that verified this answer, smallest first.
+        agreeing_scales: those whose own best window overlaps the answer's fine window.
+        speed: the speed the answer was matched at (reference frames per query frame;
+            1.0: streaming matches at equal speed), None without an answer.
+    """
+
+    frame: int
+    index: int | None
+    confidence: float
+    accepted: bool
+    candidate: int
+    scales: tuple[int, ...]
+    agreeing_scales: tuple[int, ...]
+    speed: float | None
+
+
+class Localiser:
+    """Online multi-scale localisation against a fixed reference traverse.
+
+    Args:
+        backbone: the run's feature extractor. pca: its fitted PCA.
+        bank: the trained heads (window lengths in frames).
+        reference: (R, P) PCA features of the reference traverse.
+        verifier: the run's CoarseToFine (matcher with ``anchor="end"``).
+        centring: "causal" or "none" (streaming cannot use the offline mean).
+        warmup_frames: the causal running mean's prior weight in frames.
+        device: where features and matching run.
+        threshold: answers with a confidence (cost) above it are not accepted
+            (``index`` None); None: every answer is.
+        frame_shape: (H, W, C) of the reference's images, to refuse other cameras;
+            None: any image the backbone can resize.
+    """
+
+    def __init__(
+        self,
+        *,
+        backbone: Backbone,
+        pca: PCA,
+        bank: HeadBank,
+        reference: torch.Tensor,
+        verifier: CoarseToFine,
+        centring: str = "causal",
+        warmup_frames: float = 0.0,
+        device: str | torch.device = "cpu",
+        threshold: float | None = None,
+        frame_shape: tuple[int, int, int] | None = None,
+    ) -> None:
+        if verifier.matcher.anchor != "end" or verifier.matcher.stride != 1:
+            raise ValueError(
+                f"streaming answers each frame as it comes: it needs matching.anchor=end and "
+                f"matching.stride=1, got anchor={verifier.matcher.anchor!r}, stride={verifier.matcher.stride}"
+            )
+        if centring not in ("causal", "none"):
+            raise ValueError(f"streaming centring must be 'causal' or 'none' (the offline mean needs "
+                             f"future frames), got {centring!r}")
+        if reference.ndim != 2 or reference.shape[1] != bank.in_dim:
+            raise ValueError(f"reference must be (R, {bank.in_dim}) PCA features, got {tuple(reference.shape)}")
+        self.device = torch.device(device)
+        self.backbone = backbone.to(self.device).eval()
+        self.pca = pca.float().to(self.device)
+        self.bank = bank.to(self.device).eval()
+        self.verifier = verifier
+        self.matcher: SequenceMatcher = verifier.matcher
+        self.threshold = None if threshold is None else float(threshold)
+        self.frame_shape = None if frame_shape is None else tuple(int(v) for v in frame_shape)
+        reference = reference.float().to(self.device)
+        self.centring = centring
+        ref_mean = reference.mean(0)
+        self._ref_mean = ref_mean if centring == "causal" else None
+        reference = reference - ref_mean if centring == "causal" else reference
+        self.sizes = [int(s.size) for s in bank.scales]
+        self.n_ref = reference.shape[0]
+        too_long = [s for s in self.sizes if s > self.n_ref]
+        if too_long:
+            raise ValueError(f"windows {too_long} are longer than the reference ({self.n_ref} frames)")
+        with torch.inference_mode():
+            self._scales = [ScaleEmbeddings(w, torch.zeros(bank.embed_scale(reference[:1], s.size).shape[0], w,
+                                                           bank.out_dim, device=self.device),
+                                            bank.embed_scale(reference, s.size))
+                            for s, w in zip(bank.scales, self.sizes)]
+            # Stored transposed: one query row against (E + 2, R) contiguous columns is a
+            # fast plain product (the row-major (R, E + 2) layout suits many rows at once).
+            self._ref_terms = [
+                self.matcher.reference_terms(s).transpose(1, 2).contiguous().transpose(1, 2)
+                if self.matcher._plain_distances() else None
+                for s in self._scales
+            ]
+        self._centre = RunningCentring(torch.zeros_like(ref_mean), warmup_frames) if centring == "causal" else None
+        self.history = max(self.sizes)
+        self.reset()
+
+    # ------------------------------------------------------------------ loading
+    @classmethod
+    def from_checkpoint(
+        cls, run: str | Path, *, device: str | torch.device = "auto", threshold: float | None = None,
+        strict_frame_shape: bool = True,
+    ) -> Localiser:
+        """The localiser of a ``train.py`` run (its directory or its ``heads.ckpt``).
+
+        Args:
+            run: the run directory or checkpoint file.
+            device: "auto" (CUDA when available), "cpu", "cuda:1", ...
+            threshold: see :class:`Localiser`.
+            strict_frame_shape: refuse images of another size or channel count than
+                the reference's (False: any image, resized by the backbone).
+        """
+        from mspr_torch.pipeline.checkpoints import checkpoint_file, pca_from_state, run_state
+        from mspr_torch.pipeline.stages import resolve_device
+        from mspr_torch.training import load_head_checkpoint
+
+        path = checkpoint_file(run)
+        ckpt = load_head_checkpoint(path, map_location="cpu")
+        cfg = OmegaConf.create(run_state(ckpt.extra_state, path, "config"))
+        pca = pca_from_state(run_state(ckpt.extra_state, path, "pca"))
+        if cfg.scales.unit != "frames":
+            raise ValueError(f"{path}: scales in {cfg.scales.unit}; streaming matches windows of frames "
+                             f"(train with scales.unit=frames)")
+        backbone = instantiate(cfg.features.backbone)
+        stream = ckpt.extra_state.get("stream")
+        if stream is None:
+            raise ValueError(
+                f"{path}: checkpoint without the reference's features for streaming (written before "
+                f"streaming was supported); retrain it with this version of train.py"
+            )
+        reference = stream["reference_features"]
+        if reference.shape[1] != ckpt.bank.in_dim:
+            raise ValueError(f"{path}: reference features are {reference.shape[1]}-d but the heads take "
+                             f"{ckpt.bank.in_dim}-d features")
+        matcher = instantiate(cfg.matching)
+        verifier = instantiate(cfg.verification)(matcher=matcher.equal_speed())
+        mode = centring_mode(cfg.pipeline.center_per_traverse)
+        if mode == "offline":
+            log.warning("%s was evaluated with offline centring; streaming centres causally", path)
+            mode = "causal"
+        shape = stream.get("frame_shape") if strict_frame_shape else None
+        return cls(
+            backbone=backbone, pca=pca, bank=ckpt.bank, reference=reference, verifier=verifier,
+            centring=mode, warmup_frames=float(cfg.pipeline.get("centring_warmup_frames", 0.0)),
+            device=resolve_device(str(device)), threshold=threshold,
+            frame_shape=None if shape is None else tuple(shape),
+        )
+
+    # ------------------------------------------------------------------ state
+    def reset(self) -> None:
+        """Forget the query seen so far (a new traverse starts)."""
+        self.frame = 0
+        if self._centre is not None:
+            self._centre.reset()
+        acc = accumulation_dtype(torch.float32)
+        # Per scale, (M, 2 H, R) distance rows: each frame's row is written at slot t % H
+        # and t % H + H, so the last H frames, oldest first, are always one contiguous view.
+        self._rows = [torch.zeros(s.n_heads, 2 * self.history, self.n_ref, dtype=acc, device=self.device)
+                      for s in self._scales]
+
+    # ------------------------------------------------------------------ steps
+    def features(self, image: np.ndarray) -> torch.Tensor:
+        """(H, W, 3) uint8 RGB (or (H, W) gray) -> (P,) PCA features of the frame."""
+        image = self._check_image(image)
+        x = to_tensor(self.backbone.prepare(image)[None]).to(self.device)
+        with torch.inference_mode():
+            return self.pca(self.backbone(x).float())[0]
+
+    def step(self, image: np.ndarray) -> StepResult:
+        """Localise the next camera frame."""
+        return self.step_features(self.features(image))
+
+    def step_features(self, feature: torch.Tensor) -> StepResult:
+        """Localise the next query frame given its (P,) PCA features."""
+        if feature.shape != (self.bank.in_dim,):
+            raise ValueError(f"feature must be ({self.bank.in_dim},) PCA features, got {tuple(feature.shape)}")
+        if not bool(torch.isfinite(feature).all()):
+            raise ValueError(f"query frame {self.frame}: features hold NaN or inf")
+        x = feature.float().to(self.device)
+        if self._centre is not None:
+            x = self._centre.step(x - self._ref_mean)
+        t = self.frame
+        self.frame += 1
+        with torch.inference_mode():
+            slot = t % self.history
+            for rows, scale, terms in zip(self._rows, self._scales, self._ref_terms):
+                emb = self.bank.embed_scale(x[None], scale.size)  # (M, 1, E)
+                row = self.matcher.frame_distances(scale, emb, terms)  # (M, 1, R)
+                rows[:, slot : slot + 1] = row
+                rows[:, slot + self.history : slot + self.history + 1] = row
+            return self._verify(t, slot)
+
+    def _verify(self, t: int, slot: int) -> StepResult:
+        n = min(t + 1, self.history)  # query frames the state holds
+        fits = [(s, rows) for s, rows in zip(self.sizes, self._rows) if s <= n]
+        if not fits:
+            return StepResult(t, None, float("inf"), False, -1, (), (), None)
+        end = slot + self.history + 1  # one past the newest row's upper copy
+        scales = [ScaleDistances(s, rows[:, end - n : end]) for s, rows in fits]
+        result = self.verifier(scales, hierarchy_sizes=self.sizes, last_window_only=True)
+        index, cost = int(result.match.index[-1]), float(result.match.cost[-1])
+        if index < 0:
+            return StepResult(t, None, cost, False, -1, (), (), None)
+        # scales that verified the last window: those whose own hypothesis exists
+        used = [p for p in result.per_scale if int(p.ref_start[-1]) >= 0]
+        fine = used[0]
+        fine_start = self._fine_start(index, fine.size)
+        agree = tuple(
+            p.size for p in used
+            if bool(overlaps(torch.tensor([fine_start]), fine.size, p.ref_start[-1:][None], [p.size],
+                             self.verifier.rule.fine_margin if hasattr(self.verifier.rule, "fine_margin") else 0)[0, 0])
+        )
+        accepted = self.threshold is None or cost <= self.threshold
+        return StepResult(
+            t, index if accepted else None, cost, accepted, index, tuple(p.size for p in used), agree, 1.0,
+        )
+
+    @staticmethod
+    def _fine_start(index: int, size: int) -> int:
+        """Fine window start whose last frame is aligned with reference frame ``index``."""
+        return index - (size - 1)
+
+    def _check_image(self, image: np.ndarray) -> np.ndarray:
+        """The image as (H, W, 3) uint8 RGB, or a ValueError naming its shape and the expected one."""
+        if not isinstance(image, np.ndarray) or image.dtype != np.uint8:
+            raise ValueError(f"image must be a uint8 numpy array (H, W, 3) RGB, got "
+                             f"{getattr(image, 'dtype', type(image).__name__)}")
+        if image.ndim == 3 and image.shape[2] == 1:
+            image = image[..., 0]
+        if image.ndim == 2:  # gray: the backbones take RGB
+            image = np.repeat(image[..., None], 3, axis=2)
+        if image.ndim != 3 or image.shape[2] != 3:
+            raise ValueError(f"image has shape {image.shape}; the backbone takes (H, W, 3) RGB or (H, W) gray")
+        want = self.frame_shape
+        if want is not None and image.shape[:2] != want[:2]:
+            raise ValueError(
+                f"image is {image.shape[0]}x{image.shape[1]} but the checkpoint's reference frames are "
+                f"{want[0]}x{want[1]} (another camera or resolution?); resize it, or load with "
+                f"strict_frame_shape=False to let the backbone resize any image"
+            )
+        return image

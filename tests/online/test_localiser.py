@@ -1,0 +1,148 @@
+"""The streaming Localiser gives the batch pipeline's causal answers, frame by frame.
+
+Batch: :func:`build_inputs` with causal centring and frames as they are (no speed
+search, no distance resampling: streaming matches at equal speed) and the default
+:class:`MultiScale`. Streaming: one :meth:`Localiser.step` per query image. Answers
+must be equal on every frame and confidences equal to float32 rounding (the streaming
+rows come from a one-row matrix product and the window sums from another summation
+order). On the demo route the localiser comes from a ``train.py`` checkpoint (learned
+heads); on GardensPoint from its parts, with perturbed (non-identity) heads.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from hydra.utils import instantiate
+from omegaconf import OmegaConf
+
+from mspr_torch.data.loaders import load_gardens_point
+from mspr_torch.features.extract import extract_features
+from mspr_torch.features.pixels import PixelsBackbone
+from mspr_torch.features.pca import PCA
+from mspr_torch.heads import HeadBank
+from mspr_torch.matching import SequenceMatcher
+from mspr_torch.methods import MultiScale, build_inputs
+from mspr_torch.online import Localiser
+from mspr_torch.pipeline.checkpoints import checkpoint_file, run_state
+from mspr_torch.scales import Scale
+from mspr_torch.training import load_head_checkpoint
+from mspr_torch.verification import CoarseToFine
+import mspr_torch.pipeline as pipeline
+from tests.helpers import FAST, compose_config
+
+WARMUP = 20.0
+
+
+def batch_causal(pair, reference, query, bank, matcher, verifier_factory):
+    inputs = build_inputs(pair, reference, query, bank, matcher, torch.device("cpu"), centring="causal",
+                          centring_warmup_frames=WARMUP, resample_step_m=None, speed_search=None)
+    return MultiScale(verifier=verifier_factory).run("multi_scale", inputs).results[0].match
+
+
+def stream(loc: Localiser, route):
+    return [loc.step(route.image(i)) for i in range(len(route))]
+
+
+def assert_same(results, match):
+    index = torch.tensor([-1 if r.index is None else r.index for r in results])
+    cost = torch.tensor([r.confidence for r in results], dtype=torch.float64)
+    assert torch.equal(index, match.index), f"answers differ at frames {torch.nonzero(index != match.index).flatten()[:10].tolist()}"
+    finite = torch.isfinite(match.cost)
+    assert torch.equal(torch.isfinite(cost), finite)
+    assert finite.sum() > len(results) // 2
+    torch.testing.assert_close(cost[finite], match.cost[finite].double(), rtol=1e-4, atol=1e-4)
+
+
+@pytest.fixture(scope="module")
+def demo_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("demo_run")
+    pipeline.train(compose_config("train", [*FAST, "dataset.n_frames=160", "~methods.seqslam",
+                                            "speed_search.when=never", "pipeline.resample_step_m=null"], out))
+    return out
+
+
+def test_streaming_equals_batch_on_the_demo_route(demo_run):
+    loc = Localiser.from_checkpoint(demo_run, device="cpu")
+    ckpt = load_head_checkpoint(checkpoint_file(demo_run))
+    cfg = OmegaConf.create(run_state(ckpt.extra_state, demo_run, "config"))
+    pair = instantiate(cfg.dataset)
+    results = stream(loc, pair.query)
+    query = loc.pca(extract_features(pair.query, loc.backbone, progress=False).float())
+    reference = ckpt.extra_state["stream"]["reference_features"]
+    match = batch_causal(pair, reference, query, ckpt.bank, instantiate(cfg.matching),
+                         instantiate(cfg.verification))
+    assert_same(results, match)
+    # the result carries what a robot needs
+    r = results[-1]
+    assert r.frame == len(pair.query) - 1 and r.speed == 1.0
+    assert r.scales == tuple(s.size for s in ckpt.bank.scales)  # late frames: every scale verified
+    assert set(r.agreeing_scales) <= set(r.scales)
+    assert results[0].index is None and results[0].scales == ()  # no window fits yet
+
+
+def test_streaming_equals_batch_on_gardens_point(gardens_point_dir):
+    pair = load_gardens_point(data_dir=gardens_point_dir, reference="day_left", query="night_right")
+    backbone = PixelsBackbone(image_size=(24, 32))
+    ref_raw = extract_features(pair.reference, backbone, progress=False)
+    pca = PCA(n_components=16).fit(ref_raw.double()).float()
+    reference = pca(ref_raw)
+    query = pca(extract_features(pair.query, backbone, progress=False))
+    bank = HeadBank([Scale(size=s, offsets=2) for s in (5, 10, 20)], in_dim=16)
+    with torch.no_grad():  # heads that are not the identity
+        bank.L.add_(0.2 * torch.randn(bank.L.shape, generator=torch.Generator().manual_seed(0)))
+    matcher = SequenceMatcher()
+    loc = Localiser(backbone=backbone, pca=pca, bank=bank, reference=reference,
+                    verifier=CoarseToFine(matcher=matcher), warmup_frames=WARMUP)
+    results = stream(loc, pair.query)
+    assert_same(results, batch_causal(pair, reference, query, bank, matcher, CoarseToFine))
+    # reset starts a new traverse: the same answers again
+    loc.reset()
+    again = stream(loc, pair.query)
+    assert [r.index for r in again] == [r.index for r in results]
+
+
+def test_threshold_withholds_unconfident_answers():
+    bank = HeadBank([Scale(size=s, offsets=1) for s in (3, 6)], in_dim=4)
+    g = torch.Generator().manual_seed(0)
+    reference = torch.randn(50, 4, generator=g).cumsum(0)
+    loc = Localiser(backbone=PixelsBackbone(image_size=(2, 2)), pca=PCA(n_components=4).fit(torch.randn(20, 12, generator=g)),
+                    bank=bank, reference=reference, verifier=CoarseToFine(matcher=SequenceMatcher()))
+    results = [loc.step_features(reference[i] + 0.1 * torch.randn(4, generator=g)) for i in range(30)]
+    answered = [r for r in results if r.candidate >= 0]
+    cut = float(np.median([r.confidence for r in answered]))
+    loc.threshold = cut
+    loc.reset()
+    again = [loc.step_features(reference[i] + 0.1 * torch.randn(4, generator=torch.Generator().manual_seed(i)))
+             for i in range(30)]
+    for r in again:
+        assert (r.index is not None) == (r.candidate >= 0 and r.confidence <= cut)
+        assert r.accepted == (r.index is not None)
+
+
+def test_bad_input_is_named(demo_run, tmp_path):
+    loc = Localiser.from_checkpoint(demo_run, device="cpu")
+    h, w = loc.frame_shape[:2]
+    with pytest.raises(ValueError, match=rf"image is {h + 1}x{w} but the checkpoint's reference frames are {h}x{w}"):
+        loc.step(np.zeros((h + 1, w, 3), np.uint8))
+    with pytest.raises(ValueError, match=r"shape \(.*4\).*RGB"):
+        loc.step(np.zeros((h, w, 4), np.uint8))
+    with pytest.raises(ValueError, match="uint8"):
+        loc.step(np.zeros((h, w, 3), np.float32))
+    loose = Localiser.from_checkpoint(demo_run, device="cpu", strict_frame_shape=False)
+    assert loose.step(np.zeros((h + 1, w, 3), np.uint8)).frame == 0  # resized by the backbone
+    # a checkpoint without the streaming block (an older run) is refused, naming the file
+    ckpt = torch.load(checkpoint_file(demo_run), weights_only=False)
+    del ckpt["mspr_heads"]["extra_state"]["stream"]
+    old = tmp_path / "old.ckpt"
+    torch.save(ckpt, old)
+    with pytest.raises(ValueError, match=r"old\.ckpt.*without the reference's features"):
+        Localiser.from_checkpoint(old, device="cpu")
+
+
+def test_centre_anchored_windows_are_refused():
+    bank = HeadBank([Scale(size=3, offsets=1)], in_dim=2)
+    with pytest.raises(ValueError, match="anchor=end"):
+        Localiser(backbone=PixelsBackbone(image_size=(2, 2)), pca=PCA(n_components=2), bank=bank,
+                  reference=torch.zeros(10, 2), verifier=CoarseToFine(matcher=SequenceMatcher(anchor="center")))
