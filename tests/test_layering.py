@@ -30,11 +30,12 @@ LAYERS: list[set[str]] = [
     {"verification"},
     {"methods"},
     {"eval"},
-    {"report", "studies"},
+    {"report", "studies", "categorise"},
     {"pipeline"},
+    {"online"},  # the streaming localiser loads runs through pipeline's checkpoints
 ]
 FRAMEWORK_MODULES = ("lightning", "pytorch_lightning", "hydra", "omegaconf")
-FRAMEWORK_UNITS = {"training", "pipeline"}
+FRAMEWORK_UNITS = {"training", "pipeline", "online"}
 
 
 def unit_of(module: str) -> str:

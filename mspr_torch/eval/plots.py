@@ -524,3 +524,28 @@ def plot_study(
     ax.grid(alpha=0.3)
     ax.legend(loc="best", fontsize=8)
     return _save(fig, path, dpi)
+
+
+def plot_live_matches(
+    frames: Sequence[int], refs: Sequence[int], accepted: Sequence[bool], n_ref: int, path: str | Path,
+    *, dpi: int = 90,
+) -> Path:
+    """The streaming localiser's answers so far: matched reference frame per query frame.
+
+    Args:
+        frames: query frame numbers. refs: their best reference frames.
+        accepted: whether each answer passed the localiser's threshold (others grey).
+        n_ref: R, the y range. path: PNG file (written atomically).
+    """
+    fig, ax = _figure_with_axes((7.0, 4.0))
+    f, r, a = np.asarray(frames), np.asarray(refs), np.asarray(accepted, dtype=bool)
+    ax.scatter(f[a], r[a], s=4, c=_TP, label="answer")
+    if (~a).any():
+        ax.scatter(f[~a], r[~a], s=4, c=_REJ, label="below threshold")
+    ax.set_xlabel("query frame")
+    ax.set_ylabel("reference frame")
+    ax.set_ylim(-0.5, n_ref - 0.5)
+    ax.set_title(f"live localisation: {len(f)} frames")
+    if len(f):
+        ax.legend(loc="upper left", fontsize=8, markerscale=3)
+    return _save(fig, path, dpi)

@@ -146,3 +146,46 @@ def test_centre_anchored_windows_are_refused():
     with pytest.raises(ValueError, match="anchor=end"):
         Localiser(backbone=PixelsBackbone(image_size=(2, 2)), pca=PCA(n_components=2), bank=bank,
                   reference=torch.zeros(10, 2), verifier=CoarseToFine(matcher=SequenceMatcher(anchor="center")))
+
+
+def test_localise_command_streams_a_folder_and_a_video(demo_run, tmp_path):
+    import csv
+
+    import cv2
+
+    from mspr_torch.online.run import COLUMNS, localise
+
+    ckpt = load_head_checkpoint(checkpoint_file(demo_run))
+    pair = instantiate(OmegaConf.create(run_state(ckpt.extra_state, demo_run, "config")).dataset)
+    folder = tmp_path / "frames"
+    folder.mkdir()
+    n = 40
+    for i in range(n):  # PNG is lossless: the folder's answers are the in-memory stream's
+        cv2.imwrite(str(folder / f"f{i}.png"), cv2.cvtColor(pair.query.image(i), cv2.COLOR_RGB2BGR))
+    out = tmp_path / "answers.csv"
+    cfg = compose_config("localise", [f"checkpoint={demo_run}", f"source={folder}", f"out={out}", "device=cpu",
+                                      f"live_plot={tmp_path / 'live.png'}", "live_plot_every=10", "progress=false"])
+    assert localise(cfg) == out
+    rows = list(csv.DictReader(out.open()))
+    assert list(rows[0]) == list(COLUMNS) and len(rows) == n
+    # natural order: f2 before f10
+    assert [r["name"] for r in rows[:3]] == ["f0.png", "f1.png", "f2.png"]
+    loc = Localiser.from_checkpoint(demo_run, device="cpu")
+    want = [loc.step(pair.query.image(i)) for i in range(n)]
+    assert [r["reference_index"] for r in rows] == ["" if w.index is None else str(w.index) for w in want]
+    assert (tmp_path / "live.png").stat().st_size > 0
+    assert not (tmp_path / "answers.csv.partial").exists()
+    # a video file: one row per decoded frame
+    video = tmp_path / "drive.avi"
+    h, w = pair.query.image(0).shape[:2]
+    writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 10, (w, h))
+    for i in range(n):
+        writer.write(cv2.cvtColor(pair.query.image(i), cv2.COLOR_RGB2BGR))
+    writer.release()
+    out2 = tmp_path / "video.csv"
+    localise(compose_config("localise", [f"checkpoint={demo_run}", f"source={video}", f"out={out2}",
+                                         "device=cpu", "progress=false", "print_every=0"]))
+    assert len(list(csv.DictReader(out2.open()))) == n
+    with pytest.raises(FileNotFoundError, match="no such image folder or video file"):
+        localise(compose_config("localise", [f"checkpoint={demo_run}", f"source={tmp_path / 'nope'}",
+                                             f"out={out2}", "device=cpu"]))
