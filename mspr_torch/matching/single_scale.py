@@ -247,6 +247,21 @@ def served_frames(
     return owner
 
 
+def diagonal_sums(rows: torch.Tensor) -> torch.Tensor:
+    """The cost of one query window of S rows against every reference start.
+
+    Args:
+        rows: (M, S, R) the window's distance rows.
+
+    Returns:
+        (M, R - S + 1) ``out[m, p] = sum_t rows[m, t, p + t]`` (a new tensor).
+    """
+    m, size, r = rows.shape
+    sm, st, sr = rows.stride()  # any strides: a slice of a larger buffer is read in place
+    diag = rows.as_strided((m, size, r - size + 1), (sm, st + sr, sr))  # [M, S, P]: row t shifted by t
+    return diag.sum(1)
+
+
 def _best_over_heads(seq: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """(M, k, P) costs -> best over heads (k, P) and the first head reaching it (k, P) long."""
     cost = seq[0].clone()
@@ -471,6 +486,14 @@ class SequenceMatcher(nn.Module):
                 seq = zscore_rows(seq, ignore_inf=True, out=seq)
             cost, choice = _best_over_heads(seq)
             return cost, choice
+        if isinstance(scale, ScaleDistances) and starts.numel() == 1:
+            # One window of given rows (the streaming localiser's current frame): its
+            # diagonals read in place, no copy into work buffers.
+            seq = diagonal_sums(scale.dist[:, w0 : w0 + size].to(accumulation_dtype(scale.dtype)))[:, None]
+            if normalise_windows:
+                seq = zscore_rows(seq, out=seq)
+            cost, choice = _best_over_heads(seq)
+            return cost.to(scale.dtype), choice
         # Windows of a chunk span (k - 1) stride + S <= k S rows (stride <= S), so
         # contiguous rows are never more work than per-window blocks.
         seq = self._chunk_sums(

@@ -189,3 +189,17 @@ def test_localise_command_streams_a_folder_and_a_video(demo_run, tmp_path):
     with pytest.raises(FileNotFoundError, match="no such image folder or video file"):
         localise(compose_config("localise", [f"checkpoint={demo_run}", f"source={tmp_path / 'nope'}",
                                              f"out={out2}", "device=cpu"]))
+
+
+def test_one_window_diagonal_sums_equal_sequence_cost():
+    from mspr_torch.matching import sequence_cost
+    from mspr_torch.matching.single_scale import diagonal_sums
+
+    g = torch.Generator().manual_seed(0)
+    ring = torch.rand(3, 40, 50, generator=g, dtype=torch.float64)
+    rows = ring[:, 7:19]  # a slice of a larger buffer, read in place
+    want = sequence_cost(rows, 12)[:, 0]  # (M, P): the one window
+    torch.testing.assert_close(diagonal_sums(rows), want)
+    loop = torch.tensor([[sum(float(rows[m, t, p + t]) for t in range(12)) for p in range(50 - 11)] for m in range(3)],
+                        dtype=torch.float64)
+    torch.testing.assert_close(diagonal_sums(rows), loop)
