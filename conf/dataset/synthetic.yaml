@@ -11,5 +11,6 @@ query_lateral_m: 1.0          # largest lateral offset of the query camera (lane
 aliasing: 0.5                 # fraction of the route made of repeated look-alike motifs
 appearance_change: 1.0        # day -> dusk strength, 0..1
 tolerance_m: 3.0              # ground-truth radius: +-3 reference frames
+odometry_scale_error: 0.03    # the query's odometer reads 3 % long (drift); resampling uses odometry, ground truth positions
 name: synthetic
 train_conditions: []          # dusk strengths of more reference-path traverses to train the heads on, e.g. [0.5]

@@ -14,6 +14,7 @@ import numpy as np
 import torch
 
 from mspr_torch.data.geo import latlon_to_local_metres, read_positions_csv
+from mspr_torch.data.odometry import read_odometry_csv
 from mspr_torch.data.ground_truth import (
     frame_tolerance_mask,
     load_vpr_bench_mask,
@@ -119,6 +120,8 @@ def load_folders(
     ground_truth_file: str | Path | None = None,
     name: str = "folders",
     train_traverses: Sequence[str | Path] = (),
+    reference_odometry: str | Path | None = None,
+    query_odometry: str | Path | None = None,
 ) -> RoutePair:
     """Any two image folders: how a user brings a new route.
 
@@ -137,6 +140,10 @@ def load_folders(
         ground_truth_file: optional ``.npy`` of ``[query_index, [reference indices]]`` rows.
         train_traverses: image folders of more traverses of the reference's route, aligned
             frame by frame with it (same count, sorted order), to train the heads on.
+        reference_odometry / query_odometry: CSV per traverse with header ``distance_m``,
+            one row per frame (:func:`~mspr_torch.data.odometry.read_odometry_csv`):
+            distance resampling then uses it rather than the positions, which stay the
+            ground truth's alone.
     """
     ref_files = list_images(reference_dir)
     qry_files = list_images(query_dir)
@@ -163,8 +170,10 @@ def load_folders(
         ref_pos, qry_pos = _read_position_pair(
             reference_positions, len(ref_files), query_positions, len(qry_files)
         )
-    ref = Route(name=Path(reference_dir).name, frames=ref_files, positions_m=ref_pos)
-    qry = Route(name=Path(query_dir).name, frames=qry_files, positions_m=qry_pos)
+    ref_odo = None if reference_odometry is None else read_odometry_csv(reference_odometry, len(ref_files))
+    qry_odo = None if query_odometry is None else read_odometry_csv(query_odometry, len(qry_files))
+    ref = Route(name=Path(reference_dir).name, frames=ref_files, positions_m=ref_pos, odometry_m=ref_odo)
+    qry = Route(name=Path(query_dir).name, frames=qry_files, positions_m=qry_pos, odometry_m=qry_odo)
     training = []
     for i, folder in enumerate(train_traverses):
         if Path(folder).resolve() == Path(query_dir).resolve():

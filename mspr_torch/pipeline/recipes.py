@@ -112,7 +112,7 @@ def _train(cfg: DictConfig, out: Path) -> float:
     trained = method_states(init.extra_state) if init is not None else {}
     scored = compare_methods(cfg, pair, feats, bank, device, trained=trained)
     store_method_states(out, trained)
-    export_run(instantiate(cfg.eval), out, pair, scored, run_info(cfg))
+    export_run(instantiate(cfg.eval), out, pair, scored, run_info(cfg, pair))
     return objective(cfg, scored)
 
 
@@ -143,5 +143,5 @@ def _evaluate(cfg: DictConfig, out: Path, ckpt_path: Path, ckpt) -> float:
             f"{ckpt_path}: heads take {ckpt.bank.in_dim}-d features, PCA gives {feats.pca.out_dim}-d"
         )
     scored = compare_methods(cfg, pair, feats, ckpt.bank, device, trained=method_states(ckpt.extra_state))
-    export_run(instantiate(cfg.eval), out, pair, scored, run_info(cfg))
+    export_run(instantiate(cfg.eval), out, pair, scored, run_info(cfg, pair))
     return objective(cfg, scored)

@@ -6,6 +6,7 @@ objects; :mod:`mspr_torch.pipeline.recipes` chains them.
 
 from __future__ import annotations
 
+import logging
 import platform
 from dataclasses import dataclass
 from typing import Any
@@ -24,6 +25,8 @@ from mspr_torch.methods import build_inputs, run_methods
 from mspr_torch.matching import centring_mode
 from mspr_torch.scales import Tiling, build_tilings
 from mspr_torch.training import HeadTraining
+
+log = logging.getLogger(__name__)
 
 
 def resolve_device(name: str) -> torch.device:
@@ -173,11 +176,43 @@ def compare_methods(
     return evaluate_run(run_methods(methods, inputs), pair)
 
 
-def run_info(cfg: DictConfig) -> dict[str, Any]:
+def distance_provenance(cfg: DictConfig, pair: RoutePair) -> dict[str, Any]:
+    """Where the distance of distance resampling came from, and whether it is the ground truth's.
+
+    When the query is resampled by the same positions its ground truth is built from,
+    the evaluation is handed the alignment it is meant to find: recorded here (in
+    ``metrics.json``) and logged as a warning. Give odometry separately to avoid it
+    (``dataset.query_odometry``, :mod:`mspr_torch.data.odometry`).
+    """
+    step = cfg.pipeline.resample_step_m
+    d_ref, d_qry = pair.reference.distance_along_m(), pair.query.distance_along_m()
+    resampled = step not in (None, False, "none", "off") and d_ref is not None and d_qry is not None
+    if not resampled:
+        return {"resampled": False}
+
+    def source(route) -> str:
+        return "odometry" if route.odometry_m is not None else "positions"
+
+    same = "metres" in pair.tolerance and "positions" in (source(pair.query), source(pair.reference))
+    if same:
+        log.warning(
+            "distance resampling uses the %s positions, the ones the ground truth is built from: the "
+            "evaluation is given the alignment it should find (recorded in metrics.json as "
+            "distance.same_as_ground_truth). Give real odometry (dataset.query_odometry / "
+            "reference_odometry) or set pipeline.resample_step_m=null",
+            "query" if source(pair.query) == "positions" else "reference",
+        )
+    return {"resampled": True, "reference_source": source(pair.reference), "query_source": source(pair.query),
+            "same_as_ground_truth": same}
+
+
+def run_info(cfg: DictConfig, pair: RoutePair | None = None) -> dict[str, Any]:
     """The ``run`` block of ``metrics.json``: what produced the figures."""
     scales = OmegaConf.to_container(cfg.scales, resolve=True)
     centring = centring_mode(cfg.pipeline.center_per_traverse)
+    extra = {} if pair is None else {"distance": distance_provenance(cfg, pair)}
     return {
+        **extra,
         "features": cfg.features.name,
         # "offline": figures use whole-query statistics a robot does not have yet
         "query_statistics": "offline" if centring == "offline" else "causal",

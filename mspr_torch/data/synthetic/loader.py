@@ -42,6 +42,7 @@ def load_synthetic(
     tolerance_m: float = 3.0,
     name: str = "synthetic",
     train_conditions: Sequence[float] = (),
+    odometry_scale_error: float = 0.03,
 ) -> RoutePair:
     """Generate the demo route pair: a procedural street, day reference and dusk query.
 
@@ -66,12 +67,17 @@ def load_synthetic(
             (same positions, own sensor noise), to train the heads under several conditions
             (``RoutePair.training``); drawn from generators of their own, so that they leave
             the reference and the query unchanged.
+        odometry_scale_error: relative scale error of the query's odometer (0.03: it
+            reads 3 % long), on top of the per-step noise of both traverses' odometry;
+            distance resampling uses the odometry, the ground truth the positions.
 
     Returns:
         RoutePair whose routes hold (N, H, W, 3) uint8 frames, positions_m (N, 2),
         timestamps_s (N,) and odometry_m (N,); ground truth (Q, R) from positions
         within ``tolerance_m``.
     """
+    if not -0.5 < float(odometry_scale_error) < 0.5:
+        raise ValueError(f"odometry_scale_error must be in (-0.5, 0.5), got {odometry_scale_error!r}")
     height, width = _check_args(
         n_frames, image_size, frame_spacing_m, query_speed_range, query_lateral_m,
         aliasing, appearance_change, tolerance_m,
@@ -99,7 +105,8 @@ def load_synthetic(
     ref_pos = world.position(ref_s, ref_lat)
     qry_pos = world.position(qry_s, qry_lat)
     reference = _route(f"{name}_day", ref_frames, ref_pos, rng)
-    query = _route(f"{name}_dusk", qry_frames, qry_pos, rng)
+    # the query's odometer drifts (a scale error on top of per-step noise), as a real one does
+    query = _route(f"{name}_dusk", qry_frames, qry_pos, rng, odometry_scale=1.0 + float(odometry_scale_error))
     gt = metre_tolerance_mask(qry_pos, ref_pos, tolerance_m)
     training = []
     for i, strength in enumerate(train_conditions):
@@ -154,14 +161,16 @@ def _query_arc_lengths(
     return s[s <= route_m + 1e-9]
 
 
-def _route(name: str, frames: np.ndarray, positions_m: np.ndarray, rng: np.random.Generator) -> Route:
+def _route(
+    name: str, frames: np.ndarray, positions_m: np.ndarray, rng: np.random.Generator, odometry_scale: float = 1.0
+) -> Route:
     """A traverse as a Route: timestamps at the frame rate, odometry from the positions."""
     return Route(
         name=name,
         frames=frames,
         positions_m=positions_m,
         timestamps_s=np.arange(len(frames)) / _FRAME_RATE_HZ,
-        odometry_m=_odometry(rng, positions_m),
+        odometry_m=_odometry(rng, positions_m) * odometry_scale,
     )
 
 
