@@ -83,7 +83,8 @@ def export_run(
         write_matches_csv(
             out / ev.matches_csv, {k: scored.methods[k].result.match for k in ordered}, pair.ground_truth
         )
-    headline = {k: rows[k] for k in scored.headline()}
+    # oracle choices saw the query's ground truth: say so wherever they are shown
+    headline = {display_name(scored, k): rows[k] for k in scored.headline()}
     table = format_table(headline)
     with atomic_open(out / "table.md") as f:
         f.write(format_table(headline, markdown=True) + "\n")
@@ -93,6 +94,11 @@ def export_run(
           f"({len(pair.reference)} reference, {len(pair.query)} query frames, tolerance {pair.tolerance})")
     print(table)
     print(f"outputs: {out}")
+
+
+def display_name(scored: RunEvaluation, name: str) -> str:
+    """The name shown in tables and plots: oracle choices are labelled as such."""
+    return f"{name} (oracle)" if scored.methods[name].oracle_of is not None else name
 
 
 #: Results drawn as match plots against the ground truth, when present.
@@ -105,7 +111,7 @@ def _plots(ev: ExportSettings, plot_dir: Path, pair: RoutePair, scored: RunEvalu
     plot_dir.mkdir(parents=True, exist_ok=True)
     title = f"{pair.name}: {pair.reference.name} -> {pair.query.name}"
     headline = scored.headline()
-    shown = {k: scored.methods[k].curve for k in headline}
+    shown = {display_name(scored, k): scored.methods[k].curve for k in headline}
     plots.plot_pr_curves(shown, plot_dir / "pr_curves.png", f"Precision-recall, {title}", dpi=ev.dpi)
     for name in MATCH_PLOTS:
         if name in scored.methods:

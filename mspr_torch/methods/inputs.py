@@ -53,6 +53,9 @@ class MethodInputs:
         resampled: (query, reference) distance resampling, or None (frames as they are).
         device: where matching runs.
         speed: the speed search sequence methods run, or None (equal speed only).
+        reference_views: (V, R, P) the reference frames under other conditions (augmented
+            renderings), centred like the reference: data for choices made on the
+            reference alone (e.g. a window length), never the query's. None: none.
     """
 
     pair: RoutePair
@@ -65,6 +68,7 @@ class MethodInputs:
     resampled: tuple[ResampledTraverse, ResampledTraverse] | None
     device: torch.device
     speed: SpeedSearch | None = None
+    reference_views: torch.Tensor | None = None
 
     @property
     def speeds(self) -> tuple[float, ...]:
@@ -188,6 +192,7 @@ def build_inputs(
     resample_step_m: float | str | None = "auto",
     scale_unit: str = "frames",
     speed_search: SpeedSearch | None = None,
+    reference_views: torch.Tensor | None = None,
 ) -> MethodInputs:
     """Move features and heads to ``device``, centre, resample and embed every scale.
 
@@ -205,6 +210,9 @@ def build_inputs(
             step), metres, or None (off).
         scale_unit: "frames" or "metres", the unit of the bank's scale sizes.
         speed_search: the speed hypotheses to try (None: equal speed only).
+        reference_views: (V, R, P) PCA features of the reference under other conditions
+            (see :class:`MethodInputs`); each view is centred on its own mean when the
+            reference is centred.
 
     Returns:
         The MethodInputs.
@@ -220,6 +228,10 @@ def build_inputs(
     reference, query = reference.to(device), query.to(device)
     bank = bank.to(device).eval()
     query, reference = centre_pair(query, reference, centring, centring_warmup_frames)
+    if reference_views is not None:
+        reference_views = reference_views.to(device)
+        if centring != "none":  # reference-side data: its own whole mean is fair to use
+            reference_views = reference_views - reference_views.mean(1, keepdim=True)
     # offline: the whole query is known, its frames may take their nearest step (even a later frame)
     resampled = _resampling(pair, resample_step_m, causal_query=centring != "offline")
     if resampled is not None:
@@ -262,7 +274,8 @@ def build_inputs(
                             "those hypotheses use the scales that fit", [round(v, 2) for v in short], max(fits))
             log.info("speed hypotheses %s (reference frames per query frame)",
                      ", ".join(f"{v:.2f}" for v in speed_search.speeds))
-    return MethodInputs(pair, query, reference, bank, matcher, learned, euclidean, resampled, device, active)
+    return MethodInputs(pair, query, reference, bank, matcher, learned, euclidean, resampled, device, active,
+                        reference_views)
 
 
 def _check_traverse_features(role: str, name: str, n_frames: int, feats: torch.Tensor) -> None:

@@ -15,7 +15,7 @@ import torch
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 
-from mspr_torch.data.augment import augmented_views
+from mspr_torch.data.augment import AugmentedRoute, ConditionAugment, augmented_views
 from mspr_torch.data.route import RoutePair
 from mspr_torch.eval.suite import RunEvaluation, evaluate_run
 from mspr_torch.features.extract import extract_features
@@ -126,6 +126,20 @@ def stream_state(pair: RoutePair, feats: Features) -> dict[str, Any]:
     }
 
 
+def selection_views(cfg: DictConfig, pair: RoutePair, feats: Features, device: torch.device) -> torch.Tensor:
+    """(1, R, P) one augmented view of the reference, for choices made on the reference alone.
+
+    The first view of ``heads.augment`` when the heads train on views (its features are
+    then already cached), else of the default :class:`ConditionAugment`.
+    """
+    node = cfg.heads.get("augment") if "heads" in cfg else None
+    augment = instantiate(node) if node is not None else ConditionAugment()
+    backbone = instantiate(cfg.features.backbone)
+    raw = extract_features(AugmentedRoute(pair.reference, augment, 0), backbone, batch_size=int(cfg.features.batch_size),
+                           device=device, cache_dir=cfg.paths.get("cache_dir"))
+    return feats.pca(raw.float())[None]
+
+
 def trainer_kwargs(cfg: DictConfig, device: torch.device) -> dict[str, Any]:
     """Lightning Trainer arguments from ``cfg.trainer``, with the accelerator following ``device``."""
     kw = OmegaConf.to_container(cfg.trainer, resolve=True)
@@ -168,6 +182,7 @@ def compare_methods(
         resample_step_m=cfg.pipeline.resample_step_m,
         scale_unit=cfg.scales.unit,
         speed_search=instantiate(cfg.speed_search) if cfg.get("speed_search") else None,
+        reference_views=selection_views(cfg, pair, feats, device),
     )
     methods = {name: instantiate(node) for name, node in cfg.methods.items()}
     for method in methods.values():
