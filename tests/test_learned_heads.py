@@ -37,6 +37,17 @@ def test_heads_never_see_the_query(tmp_path):
     ca, cb = load_head_checkpoint(a / "heads.ckpt"), load_head_checkpoint(b / "heads.ckpt")
     assert torch.equal(ca.bank.L, cb.bank.L) and torch.equal(ca.shrinkage, cb.shrinkage)
     assert not torch.equal(ca.bank.L, torch.eye(32).expand_as(ca.bank.L))  # something was learned
+    # and the rest of the checkpoint: PCA, the streaming block, the tilings; the saved
+    # config differs only where the command lines did (the query's settings)
+    ea, eb = ca.extra_state, cb.extra_state
+    assert ea["pca"].keys() == eb["pca"].keys() and all(torch.equal(ea["pca"][k], eb["pca"][k]) for k in ea["pca"])
+    assert torch.equal(ea["stream"]["reference_features"], eb["stream"]["reference_features"])
+    assert ea["stream"]["frame_shape"] == eb["stream"]["frame_shape"]
+    assert all(torch.equal(ta.labels, tb.labels) for ta, tb in zip(ca.tilings, cb.tilings))
+    da, db = ea["config"]["dataset"], eb["config"]["dataset"]
+    assert {k for k in da if da[k] != db[k]} == {"appearance_change", "query_speed_range", "query_lateral_m"}
+    assert {k: v for k, v in ea["config"].items() if k not in ("dataset", "paths")} == \
+        {k: v for k, v in eb["config"].items() if k not in ("dataset", "paths")}
 
 
 def test_heads_none_is_the_euclidean_metric(tmp_path):
