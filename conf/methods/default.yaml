@@ -29,6 +29,16 @@ nearest_neighbour_learned:
   _target_: mspr_torch.methods.NearestNeighbour
   head: finest
   k: 5
+nearest_neighbour_spearman:          # HOUP's rule (Fazl-Ersi & Tsotsos 2012): 1 - Spearman rho on PCA features
+  _target_: mspr_torch.methods.SpearmanNearestNeighbour
+  k: 5
 seqslam:
   _target_: mspr_torch.methods.SeqSLAMBaseline
   seqslam: ${oc.select:baselines,null}   # null (`~baselines`): SeqSLAM is left out
+svm_multi_scale:                     # SVM arrays per scale, coherent on the finest (conf/svm)
+  _target_: mspr_torch.methods.SVMArrays
+  settings: ${svm}
+svm_single_scale:                    # the finest SVM array alone (the same trained array)
+  _target_: mspr_torch.methods.SVMArrays
+  settings: ${svm}
+  max_scales: 1

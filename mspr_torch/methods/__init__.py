@@ -10,8 +10,11 @@ one :class:`Method` and its key is the method's name:
   ``single_scale_s<S>`` for each scale and ``single_scale_best``, the scale chosen
   by AUC on the query's ground truth (an oracle).
 - ``nearest_neighbour``: single-frame nearest neighbour on PCA features;
-  ``nearest_neighbour_learned``: on the finest scale's first learned head.
+  ``nearest_neighbour_learned``: on the finest scale's first learned head;
+  ``nearest_neighbour_spearman``: on PCA features by Spearman rank correlation (HOUP's rule).
 - ``seqslam``: SeqSLAM on its own preprocessed images (``conf/baselines``).
+- ``svm_multi_scale``, ``svm_single_scale``: arrays of SVMs per scale with cross-scale
+  coherence (Chen et al. 2014), all scales / the finest alone (``conf/svm``).
 """
 
 from mspr_torch.methods.base import Method
@@ -21,7 +24,9 @@ from mspr_torch.methods.nearest import NearestNeighbour
 from mspr_torch.methods.results import MethodOutput, MethodResult, OracleChoice, SequencePlotData
 from mspr_torch.methods.seqslam import SeqSLAMBaseline
 from mspr_torch.methods.single_scale import SingleScales
+from mspr_torch.methods.spearman import SpearmanNearestNeighbour
 from mspr_torch.methods.suite import MethodRun, run_methods
+from mspr_torch.methods.svm import SVMArrays
 
 __all__ = [
     "Method",
@@ -34,7 +39,9 @@ __all__ = [
     "OracleChoice",
     "SeqSLAMBaseline",
     "SequencePlotData",
+    "SVMArrays",
     "SingleScales",
+    "SpearmanNearestNeighbour",
     "build_inputs",
     "run_methods",
 ]

@@ -2,13 +2,16 @@
 
 from __future__ import annotations
 
+import io
 import json
 from pathlib import Path
 
+import torch
 from omegaconf import DictConfig, OmegaConf
 
 from mspr_torch.features.pca import PCA
-from mspr_torch.files import atomic_copy
+from mspr_torch.files import atomic_copy, atomic_write_bytes
+from mspr_torch.training.train import read_checkpoint
 
 CHECKPOINT_NAME = "heads.ckpt"
 
@@ -55,6 +58,31 @@ def publish_checkpoint(out: Path) -> None:
     """Copy the best head checkpoint to ``<run>/heads.ckpt`` atomically."""
     done = json.loads((out / "heads" / "heads_done.json").read_text())
     atomic_copy(done["best"], out / CHECKPOINT_NAME)
+
+
+def method_states(extra_state: dict) -> dict:
+    """The trained state of methods that learn on the reference (``extra_state["methods"]``).
+
+    A copy, one level deep per method, so a run adds to it without changing the
+    checkpoint it came from; empty when the checkpoint has none.
+    """
+    return {k: dict(v) if isinstance(v, dict) else v for k, v in (extra_state.get("methods") or {}).items()}
+
+
+def store_method_states(out: Path, states: dict) -> None:
+    """Save ``states`` as ``extra_state["methods"]`` of ``<out>/heads.ckpt``, atomically.
+
+    The states are tensors and plain values (read back with ``weights_only=True``).
+    """
+    if not states:
+        return
+    path = Path(out) / CHECKPOINT_NAME
+    ckpt = read_checkpoint(path)
+    meta = ckpt["mspr_heads"]
+    meta["extra_state"] = {**(meta.get("extra_state") or {}), "methods": states}
+    buffer = io.BytesIO()
+    torch.save(ckpt, buffer)
+    atomic_write_bytes(path, buffer.getvalue())
 
 
 def merge_saved_config(

@@ -1,0 +1,117 @@
+"""One scale's array of RBF SVMs as plain tensors, and its decision function in torch.
+
+A trained :class:`sklearn.svm.SVC` is kept as its support vectors, dual coefficients,
+intercept and kernel width, so an array is data: it goes into the run checkpoint
+(read with ``weights_only=True``) and is evaluated on any device without scikit-learn.
+For SVM j with support vectors s_i and dual coefficients a_i (y_i alpha_i),
+
+    f_j(x) = sum_i a_i exp(-gamma_j ||x - s_i||^2) + b_j,
+
+the value ``SVC.decision_function`` gives (positive: x is in segment j).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import torch
+
+#: Version of the stored layout; another one is retrained, not misread.
+STATE_FORMAT = 1
+
+
+@dataclass(frozen=True, eq=False)
+class SVMArray:
+    """The SVMs of one scale, one per reference segment.
+
+    Attributes:
+        support: (N_sv, P) support vectors of all SVMs, SVM by SVM.
+        dual: (N_sv,) dual coefficients y_i alpha_i.
+        owner: (N_sv,) long, the SVM each support vector belongs to.
+        intercept: (n,) b_j. gamma: (n,) kernel width of each SVM.
+        prob_a, prob_b: (n,) Platt scaling p = 1 / (1 + exp(A f + B)), or None.
+        c: the soft margin C the array was trained with.
+        gamma_multiple: gamma as a multiple of 1 / (P var(features)).
+        cv_accuracy: held-out segment accuracy of the chosen (C, gamma), NaN without CV.
+    """
+
+    support: torch.Tensor
+    dual: torch.Tensor
+    owner: torch.Tensor
+    intercept: torch.Tensor
+    gamma: torch.Tensor
+    prob_a: torch.Tensor | None = None
+    prob_b: torch.Tensor | None = None
+    c: float = 1.0
+    gamma_multiple: float = 1.0
+    cv_accuracy: float = float("nan")
+
+    @property
+    def n_svms(self) -> int:
+        return int(self.intercept.numel())
+
+    @property
+    def in_dim(self) -> int:
+        return int(self.support.shape[1])
+
+    def decision(self, x: torch.Tensor, chunk_rows: int = 1024) -> torch.Tensor:
+        """Decision values of every SVM for every row of ``x``.
+
+        Args:
+            x: (Q, P) features; computed in float64 on ``x``'s device.
+            chunk_rows: rows per chunk (memory: chunk_rows x N_sv kernel values).
+
+        Returns:
+            (Q, n) float64 f_j(x_q).
+        """
+        if x.ndim != 2 or x.shape[1] != self.in_dim:
+            raise ValueError(f"SVMArray.decision: x must be (Q, {self.in_dim}), got {tuple(x.shape)}")
+        dev = x.device
+        sv = self.support.to(dev, torch.float64)
+        coef = self.dual.to(dev, torch.float64)
+        owner = self.owner.to(dev)
+        gamma = self.gamma.to(dev, torch.float64)[owner]  # (N_sv,)
+        sv_sq = (sv * sv).sum(1)
+        out = []
+        for x_chunk in x.to(torch.float64).split(chunk_rows):
+            d2 = ((x_chunk * x_chunk).sum(1, keepdim=True) + sv_sq[None] - 2.0 * x_chunk @ sv.T).clamp_min(0)
+            k = torch.exp(-gamma[None] * d2) * coef[None]  # (q, N_sv)
+            f = torch.zeros(x_chunk.shape[0], self.n_svms, dtype=torch.float64, device=dev)
+            f.index_add_(1, owner, k)  # sum over each SVM's support vectors -> (q, n)
+            out.append(f)
+        return torch.cat(out) + self.intercept.to(dev, torch.float64)[None]
+
+    def probability(self, decision: torch.Tensor) -> torch.Tensor:
+        """(Q, n) Platt probabilities of (Q, n) decision values (libsvm's sigmoid)."""
+        if self.prob_a is None or self.prob_b is None:
+            raise ValueError("this SVM array was trained without probability estimates (svm.score != probability)")
+        a = self.prob_a.to(decision.device, torch.float64)[None]
+        b = self.prob_b.to(decision.device, torch.float64)[None]
+        return torch.sigmoid(-(a * decision + b))
+
+    def state(self) -> dict[str, Any]:
+        """Tensors and plain values only, for a ``weights_only`` checkpoint."""
+        st: dict[str, Any] = {
+            "format": STATE_FORMAT, "support": self.support.cpu(), "dual": self.dual.cpu(),
+            "owner": self.owner.cpu(), "intercept": self.intercept.cpu(), "gamma": self.gamma.cpu(),
+            "c": float(self.c), "gamma_multiple": float(self.gamma_multiple),
+            "cv_accuracy": float(self.cv_accuracy),
+        }
+        if self.prob_a is not None:
+            st["prob_a"], st["prob_b"] = self.prob_a.cpu(), self.prob_b.cpu()
+        return st
+
+    @classmethod
+    def from_state(cls, state: dict[str, Any]) -> SVMArray:
+        """The array of :meth:`state`; ValueError on another layout."""
+        if not isinstance(state, dict) or state.get("format") != STATE_FORMAT:
+            got = state.get("format") if isinstance(state, dict) else type(state).__name__
+            raise ValueError(f"SVM array state of format {got!r}, expected {STATE_FORMAT}")
+        return cls(
+            support=state["support"], dual=state["dual"], owner=state["owner"],
+            intercept=state["intercept"], gamma=state["gamma"],
+            prob_a=state.get("prob_a"), prob_b=state.get("prob_b"),
+            c=float(state["c"]), gamma_multiple=float(state["gamma_multiple"]),
+            cv_accuracy=float(state["cv_accuracy"]),
+        )
