@@ -10,7 +10,7 @@ query frames at equal speed (the matching the localiser streams), divided by Q; 
 batch run with speed search (17 hypotheses, the default without distance) is printed
 beside it. Times are medians; compare ratios within one run (shared machines are noisy).
 
-    python benchmarks/bench_localise.py [--n 3576] [--dim 64] [--frames 300] [--device cpu|cuda] [--threads 2]
+    python benchmarks/bench_localise.py [--n 3576] [--dim 64] [--frames 300] [--device cpu|cuda] [--threads 2] [--quick]
 """
 
 from __future__ import annotations
@@ -54,7 +54,10 @@ def main() -> None:
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--speed-search", action="store_true", help="also time the batch run with speed search")
+    ap.add_argument("--quick", action="store_true", help="a small reference, few frames (a smoke run)")
     args = ap.parse_args()
+    if args.quick:
+        args.n, args.dim, args.frames = 400, 16, 40
     torch.set_num_threads(args.threads)
     dev = torch.device(args.device)
     g = torch.Generator().manual_seed(0)

@@ -23,7 +23,7 @@ LAYERS: list[set[str]] = [
     {"data"},
     {"features"},
     {"scales"},
-    {"heads"},
+    {"heads", "svm"},  # the two kinds of per-scale models
     {"training"},
     {"matching"},
     {"baselines"},

@@ -72,8 +72,10 @@ def test_demo_run_metrics_are_pinned(tmp_path):
 def test_papers_heads_demo_run_metrics_are_pinned(tmp_path):
     # heads=paper is the published setting: its figures are those the default run gave
     # before the default heads were trained for appearance change, and must stay so
+    # (with the query statistics and odometry of that time: offline centring, an exact odometer)
     out = tmp_path / "demo_paper"
-    _run(["train.py", "heads=paper", f"paths.output_dir={out}", "trainer.enable_progress_bar=false",
+    _run(["train.py", "heads=paper", "pipeline.center_per_traverse=offline", "dataset.odometry_scale_error=0",
+          f"paths.output_dir={out}", "trainer.enable_progress_bar=false",
           "eval.plots=false", f"paths.cache_dir={tmp_path / 'cache'}"], PROJECT_ROOT)
     _compare(out / "metrics.json", PINNED / "demo_heads_paper.json")
 

@@ -4,7 +4,8 @@
 window length is chosen by matching the reference's own augmented views (the reference
 frames rendered under other conditions, :mod:`mspr_torch.data.augment`) against the
 reference, per scale, and keeping the scale whose answers land within
-``tolerance_frames`` of the right frame most often; ties (within ``tie``) go to the
+``tolerance_frames`` of the right frame most often (unanswered frames count as
+missed); ties (within ``tie``) go to the
 longer window, the one that averages more frames. ``single_scale_best`` is chosen by
 AUC on the query's ground truth: an oracle, labelled as one.
 """
@@ -71,6 +72,8 @@ class SingleScales(Method):
     def view_scores(self, inputs: MethodInputs, matcher, sizes: list[int]) -> dict[int, float]:
         """Per window length, the fraction of view frames matched within the tolerance.
 
+        Frames a window cannot answer (the first S - 1) count as missed, as in the
+        metrics, so on a short route a long window pays for what it leaves unanswered.
         Each view is matched as a traverse (frames as they are) against the reference,
         under the scale's heads; a view frame i is right when its answer is within
         ``tolerance_frames`` of i.
@@ -94,7 +97,7 @@ class SingleScales(Method):
                     ok = m.index >= 0
                     frames = torch.arange(m.index.numel(), device=m.index.device)
                     hits += int(((m.index - frames).abs() <= self.tolerance_frames)[ok].sum())
-                    total += int(ok.sum())
+                    total += m.index.numel()  # unanswered frames count as missed, as in the metrics
             scores[size] = hits / max(total, 1)
         return scores
 

@@ -26,7 +26,8 @@ from mspr_torch.scales import Scale
 from mspr_torch.verification import CoarseToFine
 
 HEADLINE = ["multi_scale", "multi_scale_paper", "multi_scale_euclidean", "single_scale",
-            "nearest_neighbour", "nearest_neighbour_learned", "seqslam"]
+            "nearest_neighbour", "nearest_neighbour_learned", "nearest_neighbour_spearman", "seqslam",
+            "svm_multi_scale", "svm_single_scale"]
 
 
 def compose_train(*overrides: str):
@@ -101,8 +102,10 @@ def test_run_and_evaluate(inputs):
     assert best.oracle_of == max(aucs, key=aucs.get) and best.metrics.auc == max(aucs.values())
     assert scored.headline() == ["multi_scale", "multi_scale_paper", "multi_scale_euclidean",
                                  "single_scale", "single_scale_best", "nearest_neighbour",
-                                 "nearest_neighbour_learned"]
-    assert list(scored.table_rows())[-2:] == ["single_scale_s4", "single_scale_s8"]
+                                 "nearest_neighbour_learned", "nearest_neighbour_spearman",
+                                 "svm_multi_scale", "svm_single_scale"]
+    rows = list(scored.table_rows())  # non-headline rows follow the headline ones
+    assert rows.index("single_scale_s8") == rows.index("single_scale_s4") + 1 > len(scored.headline())
     assert scored.table_rows()["single_scale_best"]["window_length"] == int(best.oracle_of[-1])
 
 

@@ -43,8 +43,8 @@ def test_view_accuracy_is_counted_by_hand_and_picks_the_best_window():
     from mspr_torch.matching import ScaleEmbeddings
 
     m = matcher(ScaleEmbeddings(8, views[0][None], ref[None])).match
-    ok = m.index >= 0
-    hand = float(((m.index - torch.arange(N)).abs() <= 2)[ok].float().mean())
+    ok = m.index >= 0  # unanswered frames count as missed
+    hand = float(((m.index - torch.arange(N)).abs() <= 2)[ok].float().sum()) / N
     assert abs(acc["s8"] - hand) < 1e-4
     best = max(acc.values())
     assert acc[f"s{sel.extra['window_length']}"] >= best - 0.005
