@@ -3,6 +3,7 @@ checkpoint: ???          # a train.py run directory (or its heads.ckpt)
 source: ???              # image folder (natural name order) or video file (.mp4, .avi, ...)
 out: ${hydra:runtime.output_dir}/answers.csv   # one row per frame, renamed from .partial at the end; null: none
 device: auto             # auto | cpu | cuda | cuda:1 ...
+odometry: null           # CSV with header distance_m, one row per frame: match on the run's distance steps
 threshold: null          # confidence (cost) above which an answer is withheld; null: every answer stands
 strict_frame_shape: true # refuse images of another size than the reference's (false: resize any)
 print_every: 1           # print every n-th answer (0: none)

@@ -40,9 +40,10 @@ def resample_by_distance(
     Args:
         distance_m: (N,) non-decreasing distance travelled in metres.
         step_m: resampling step in metres (> 0).
-        causal: for a query driven online: each step shows the last frame at or before
-            it, and each frame takes the last step at or before it, so no frame's answer
-            waits for a later frame (the nearest frame may be the next one).
+        causal: for a query driven online: each step shows the frame at which it is
+            reached (the first at or after it), and each frame takes the last step at or
+            before it, so no frame's answer waits for a later frame (the nearest frame
+            may be the next one).
 
     Returns:
         ResampledTraverse with N' = floor(total / step_m) + 1 steps.
@@ -58,7 +59,7 @@ def resample_by_distance(
     n_steps = int(torch.floor(dist[-1] / step_m).item()) + 1
     grid = torch.arange(n_steps, dtype=torch.float64) * step_m
     if causal:
-        frames = torch.searchsorted(dist, grid, right=True) - 1  # dist[0] = 0 <= every grid point
+        frames = torch.searchsorted(dist, grid)  # first frame with dist >= grid; grid <= dist[-1]
         step_of_frame = torch.searchsorted(grid, dist, right=True) - 1
     else:
         frames = _nearest(dist, grid)

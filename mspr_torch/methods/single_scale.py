@@ -4,8 +4,8 @@
 window length is chosen by matching the reference's own augmented views (the reference
 frames rendered under other conditions, :mod:`mspr_torch.data.augment`) against the
 reference, per scale, and keeping the scale whose answers land within
-``tolerance_frames`` of the right frame most often (unanswered frames count as
-missed); ties (within ``tie``) go to the
+``tolerance_frames`` of the right frame with the highest recall at 100 % precision
+(unanswered frames count as missed); ties (within ``tie``) go to the
 longer window, the one that averages more frames. ``single_scale_best`` is chosen by
 AUC on the query's ground truth: an oracle, labelled as one.
 """
@@ -65,16 +65,17 @@ class SingleScales(Method):
             chosen = self.choose(scores)
             results.append(MethodResult(f"{name}_selected", by_size[chosen], {
                 "window_length": chosen, "chosen_on": "reference views",
-                "view_accuracy": {f"s{k}": round(v, 4) for k, v in scores.items()},
+                "view_recall_at_100p": {f"s{k}": round(v, 4) for k, v in scores.items()},
             }))
         return MethodOutput(tuple(results), (OracleChoice(f"{name}_best", tuple(per_scale)),))
 
     def view_scores(self, inputs: MethodInputs, matcher, sizes: list[int]) -> dict[int, float]:
-        """Per window length, the fraction of view frames matched within the tolerance.
+        """Per window length, the recall at 100 % precision of its view matches.
 
-        Frames a window cannot answer (the first S - 1) count as missed, as in the
-        metrics, so on a short route a long window pays for what it leaves unanswered.
-        Each view is matched as a traverse (frames as they are) against the reference,
+        A view frame's answer is right within ``tolerance_frames``. Recall at 100 %
+        precision, the headline metric, weighs both ways a window can fail: confident
+        wrong answers (short windows) and frames left unanswered (long windows; the
+        first S - 1 frames count as missed). Each view is matched as a traverse (frames as they are) against the reference,
         under the scale's heads; a view frame i is right when its answer is within
         ``tolerance_frames`` of i.
         """
@@ -91,14 +92,13 @@ class SingleScales(Method):
                 else:  # frame by frame, not on distance steps: the views are frame-aligned
                     ref = inputs.bank.embed_scale(inputs.reference, bank_size[size])
                     embed = (lambda v, b=bank_size[size]: inputs.bank.embed_scale(v, b))
-                hits = total = 0
+                recalls = []
                 for view in views:
                     m = matcher(ScaleEmbeddings(size, embed(view), ref)).match
-                    ok = m.index >= 0
                     frames = torch.arange(m.index.numel(), device=m.index.device)
-                    hits += int(((m.index - frames).abs() <= self.tolerance_frames)[ok].sum())
-                    total += m.index.numel()  # unanswered frames count as missed, as in the metrics
-            scores[size] = hits / max(total, 1)
+                    correct = (m.index >= 0) & ((m.index - frames).abs() <= self.tolerance_frames)
+                    recalls.append(recall_at_full_precision(correct, m.cost))
+            scores[size] = sum(recalls) / len(recalls)
         return scores
 
     def choose(self, scores: dict[int, float]) -> int:
@@ -106,3 +106,19 @@ class SingleScales(Method):
         best = max(scores.values())
         return max(s for s, v in scores.items() if v >= best - self.tie)
 
+
+
+def recall_at_full_precision(correct: torch.Tensor, cost: torch.Tensor) -> float:
+    """Recall at 100 % precision of one traverse's answers (lower cost = more confident).
+
+    Args:
+        correct: (Q,) bool, answered and right. cost: (Q,) costs, +inf where unanswered.
+
+    Returns:
+        The share of the Q frames accepted, all right, by the loosest threshold before
+        the most confident wrong answer (answers tied with it are excluded too).
+    """
+    answered = torch.isfinite(cost)
+    wrong = answered & ~correct
+    limit = cost[wrong].min() if bool(wrong.any()) else torch.tensor(float("inf"), dtype=cost.dtype)
+    return float((correct & (cost < limit)).sum()) / max(cost.numel(), 1)

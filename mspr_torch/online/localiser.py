@@ -15,14 +15,17 @@ frame (tested frame by frame).
     for image in camera:
         result = loc.step(image)       # result.index: reference frame or None
 
-Streaming matches frames as they come, at equal speed: the speed search of batch runs
-(:mod:`mspr_torch.matching.speeds`) and distance resampling are not streamed.
+Frames are matched as they come, at equal speed, or, given the odometry of every frame
+(``step(image, odometry=metres)``), on the run's distance steps as batch matching does
+(causal resampling: a step shows the frame at which it is reached). The speed search of
+batch runs without distance (:mod:`mspr_torch.matching.speeds`) is not streamed.
 """
 
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
+import math
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -33,7 +36,14 @@ from omegaconf import OmegaConf
 from mspr_torch.features.base import Backbone, to_tensor
 from mspr_torch.features.pca import PCA
 from mspr_torch.heads import HeadBank
-from mspr_torch.matching import RunningCentring, ScaleDistances, ScaleEmbeddings, SequenceMatcher, centring_mode
+from mspr_torch.matching import (
+    RunningCentring,
+    ScaleDistances,
+    ScaleEmbeddings,
+    SequenceMatcher,
+    centring_mode,
+    resample_by_distance,
+)
 from mspr_torch.matching.sequence import accumulation_dtype
 from mspr_torch.verification import CoarseToFine
 from mspr_torch.verification.rules import overlaps
@@ -85,6 +95,10 @@ class Localiser:
             (``index`` None); None: every answer is.
         frame_shape: (H, W, C) of the reference's images, to refuse other cameras;
             None: any image the backbone can resize.
+        reference_distance_m: (R,) the reference's distance travelled, for matching on
+            distance steps (with ``step_m``); None: frames as they are.
+        step_m: the distance step (the run's ``pipeline.resample_step_m``, "auto": the
+            reference's median step); every :meth:`step` then needs ``odometry=``.
     """
 
     def __init__(
@@ -100,6 +114,8 @@ class Localiser:
         device: str | torch.device = "cpu",
         threshold: float | None = None,
         frame_shape: tuple[int, int, int] | None = None,
+        reference_distance_m: np.ndarray | None = None,
+        step_m: float | str | None = None,
     ) -> None:
         if verifier.matcher.anchor != "end" or verifier.matcher.stride != 1:
             raise ValueError(
@@ -124,8 +140,26 @@ class Localiser:
         ref_mean = reference.mean(0)
         self._ref_mean = ref_mean if centring == "causal" else None
         reference = reference - ref_mean if centring == "causal" else reference
+        # Distance steps: the reference resampled as batch matching does (nearest frame per
+        # step); the query's steps come one by one from the odometry given to step().
+        self._ref_steps = None
+        if step_m is not None:
+            if reference_distance_m is None:
+                raise ValueError("step_m needs the reference's distance (reference_distance_m)")
+            dist = np.asarray(reference_distance_m, dtype=np.float64)
+            if dist.shape != (reference.shape[0],):
+                raise ValueError(f"reference_distance_m must be ({reference.shape[0]},), got {dist.shape}")
+            if step_m == "auto":
+                step_m = float(np.median(np.diff(dist)))
+            self.step_m = float(step_m)
+            self._ref_steps = resample_by_distance(dist, self.step_m)
+            reference = reference[self._ref_steps.frames.to(self.device)]
+        else:
+            self.step_m = None
         self.sizes = [int(s.size) for s in bank.scales]
-        self.n_ref = reference.shape[0]
+        self.n_ref = reference.shape[0]  # reference frames, or distance steps
+        self.n_reference_frames = int(reference_distance_m.shape[0]) if self._ref_steps is not None \
+            else self.n_ref
         too_long = [s for s in self.sizes if s > self.n_ref]
         if too_long:
             raise ValueError(f"windows {too_long} are longer than the reference ({self.n_ref} frames)")
@@ -149,7 +183,7 @@ class Localiser:
     @classmethod
     def from_checkpoint(
         cls, run: str | Path, *, device: str | torch.device = "auto", threshold: float | None = None,
-        strict_frame_shape: bool = True,
+        strict_frame_shape: bool = True, distance_steps: bool = False,
     ) -> Localiser:
         """The localiser of a ``train.py`` run (its directory or its ``heads.ckpt``).
 
@@ -159,6 +193,9 @@ class Localiser:
             threshold: see :class:`Localiser`.
             strict_frame_shape: refuse images of another size or channel count than
                 the reference's (False: any image, resized by the backbone).
+            distance_steps: match on distance steps of the run's
+                ``pipeline.resample_step_m`` (the reference must have had distance);
+                every step then takes ``odometry=``. False: frames as they come.
         """
         from mspr_torch.pipeline.checkpoints import checkpoint_file, pca_from_state, run_state
         from mspr_torch.pipeline.stages import resolve_device
@@ -189,17 +226,32 @@ class Localiser:
             log.warning("%s was evaluated with offline centring; streaming centres causally", path)
             mode = "causal"
         shape = stream.get("frame_shape") if strict_frame_shape else None
+        ref_dist, step_m = None, None
+        if distance_steps:
+            ref_dist = stream.get("reference_distance_m")
+            step_m = cfg.pipeline.resample_step_m
+            if ref_dist is None or step_m in (None, False, "none", "off"):
+                raise ValueError(
+                    f"{path}: distance_steps=True needs a run that resampled by distance (its reference "
+                    f"had odometry or positions, pipeline.resample_step_m={step_m})"
+                )
+            ref_dist = ref_dist.numpy()
         return cls(
             backbone=backbone, pca=pca, bank=ckpt.bank, reference=reference, verifier=verifier,
             centring=mode, warmup_frames=float(cfg.pipeline.get("centring_warmup_frames", 0.0)),
             device=resolve_device(str(device)), threshold=threshold,
             frame_shape=None if shape is None else tuple(shape),
+            reference_distance_m=ref_dist, step_m=step_m,
         )
 
     # ------------------------------------------------------------------ state
     def reset(self) -> None:
         """Forget the query seen so far (a new traverse starts)."""
         self.frame = 0
+        self._steps = 0  # query distance steps pushed (distance mode)
+        self._odometry0: float | None = None
+        self._last_odometry = -math.inf
+        self._last: StepResult | None = None
         if self._centre is not None:
             self._centre.reset()
         acc = accumulation_dtype(torch.float32)
@@ -216,12 +268,28 @@ class Localiser:
         with torch.inference_mode():
             return self.pca(self.backbone(x).float())[0]
 
-    def step(self, image: np.ndarray) -> StepResult:
-        """Localise the next camera frame."""
-        return self.step_features(self.features(image))
+    @property
+    def distance_steps(self) -> bool:
+        """Whether answers are matched on distance steps (each step needs ``odometry=``)."""
+        return self._ref_steps is not None
 
-    def step_features(self, feature: torch.Tensor) -> StepResult:
-        """Localise the next query frame given its (P,) PCA features."""
+    def step(self, image: np.ndarray, odometry: float | None = None) -> StepResult:
+        """Localise the next camera frame.
+
+        Args:
+            image: (H, W, 3) uint8 RGB or (H, W) gray.
+            odometry: distance travelled so far in metres (distance-step localisers only).
+        """
+        return self.step_features(self.features(image), odometry=odometry)
+
+    def step_features(self, feature: torch.Tensor, odometry: float | None = None) -> StepResult:
+        """Localise the next query frame given its (P,) PCA features (and odometry)."""
+        if self.distance_steps != (odometry is not None):
+            raise ValueError(
+                f"this localiser matches on {'distance steps of %.2f m' % self.step_m if self.distance_steps else 'frames'}"
+                f": {'pass odometry=<distance travelled, m> with every frame' if self.distance_steps else 'odometry= is not used'}"
+                f" (from_checkpoint(..., distance_steps={not self.distance_steps}) for the other)"
+            )
         if feature.shape != (self.bank.in_dim,):
             raise ValueError(f"feature must be ({self.bank.in_dim},) PCA features, got {tuple(feature.shape)}")
         if not bool(torch.isfinite(feature).all()):
@@ -231,17 +299,40 @@ class Localiser:
             x = self._centre.step(x - self._ref_mean)
         t = self.frame
         self.frame += 1
+        new_rows = 1
+        if self.distance_steps:
+            new_rows = self._new_steps(t, float(odometry))
+            if new_rows == 0:  # no step completed: the frame keeps the last step's answer
+                return replace(self._last, frame=t)
         with torch.inference_mode():
-            slot = t % self.history
-            for rows, scale, terms in zip(self._rows, self._scales, self._ref_terms):
-                emb = self.bank.embed_scale(x[None], scale.size)  # (M, 1, E)
-                row = self.matcher.frame_distances(scale, emb, terms)  # (M, 1, R)
-                rows[:, slot : slot + 1] = row
-                rows[:, slot + self.history : slot + self.history + 1] = row
-            return self._verify(t, slot)
+            rows_of = [self.matcher.frame_distances(scale, self.bank.embed_scale(x[None], scale.size), terms)
+                       for scale, terms in zip(self._scales, self._ref_terms)]  # (M, 1, R) each
+            for _ in range(new_rows):  # a step shows the frame at which it is reached
+                k = self._steps
+                self._steps += 1
+                slot = k % self.history
+                for rows, row in zip(self._rows, rows_of):
+                    rows[:, slot : slot + 1] = row
+                    rows[:, slot + self.history : slot + self.history + 1] = row
+            self._last = self._verify(t, self._steps - 1, slot)
+            return self._last
 
-    def _verify(self, t: int, slot: int) -> StepResult:
-        n = min(t + 1, self.history)  # query frames the state holds
+    def _new_steps(self, t: int, odometry: float) -> int:
+        """Query distance steps completed by frame t at ``odometry`` metres."""
+        if not math.isfinite(odometry) or odometry < self._last_odometry:
+            raise ValueError(f"query frame {t}: odometry={odometry} must be finite and must not decrease "
+                             f"(previous {self._last_odometry}): distance travelled, in metres")
+        self._last_odometry = odometry
+        if self._odometry0 is None:
+            self._odometry0 = odometry
+        d = odometry - self._odometry0
+        n = self._steps
+        while n * self.step_m <= d:  # grid points k * step <= d, as resample_by_distance(causal=True)
+            n += 1
+        return n - self._steps
+
+    def _verify(self, t: int, k: int, slot: int) -> StepResult:
+        n = min(k + 1, self.history)  # query frames (or steps) the state holds
         fits = [(s, rows) for s, rows in zip(self.sizes, self._rows) if s <= n]
         if not fits:
             return StepResult(t, None, float("inf"), False, -1, (), (), None)
@@ -261,6 +352,8 @@ class Localiser:
                              self.verifier.rule.fine_margin if hasattr(self.verifier.rule, "fine_margin") else 0)[0, 0])
         )
         accepted = self.threshold is None or cost <= self.threshold
+        if self._ref_steps is not None:  # a reference step -> the reference frame shown at it
+            index = int(self._ref_steps.frames[index])
         return StepResult(
             t, index if accepted else None, cost, accepted, index, tuple(p.size for p in used), agree, 1.0,
         )

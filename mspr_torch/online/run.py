@@ -31,15 +31,23 @@ def localise(cfg: DictConfig) -> Path | None:
     Returns:
         The answers CSV (``cfg.out``), or None when ``cfg.out`` is null.
     """
-    loc = Localiser.from_checkpoint(cfg.checkpoint, device=str(cfg.device), threshold=cfg.get("threshold"),
-                                    strict_frame_shape=bool(cfg.strict_frame_shape))
+    odometry = None
     source = open_source(cfg.source)
+    if cfg.get("odometry"):
+        from mspr_torch.data.odometry import read_odometry_csv
+
+        if source.count is None:
+            raise ValueError(f"odometry={cfg.odometry} needs a source with a known frame count, {source.path} has none")
+        odometry = read_odometry_csv(cfg.odometry, source.count)
+    loc = Localiser.from_checkpoint(cfg.checkpoint, device=str(cfg.device), threshold=cfg.get("threshold"),
+                                    strict_frame_shape=bool(cfg.strict_frame_shape),
+                                    distance_steps=odometry is not None)
     log.info("localising %s %s (%s frames) against %d reference frames", source.kind, source.path,
-             source.count if source.count is not None else "?", loc.n_ref)
+             source.count if source.count is not None else "?", loc.n_reference_frames)
     out = None if cfg.get("out") in (None, "") else Path(cfg.out)
     live = None
     if cfg.get("live_plot"):
-        live = LivePlot(loc.n_ref, Path(cfg.live_plot), every=int(cfg.live_plot_every))
+        live = LivePlot(loc.n_reference_frames, Path(cfg.live_plot), every=int(cfg.live_plot_every))
         log.info("live plot: %s (redrawn every %d frames)", live.path, live.every)
     partial = None if out is None else out.with_name(out.name + ".partial")
     writer = f = None
@@ -51,8 +59,8 @@ def localise(cfg: DictConfig) -> Path | None:
     every = int(cfg.print_every)
     try:
         bar = tqdm(source, total=source.count, desc="localise", unit="frame", disable=not cfg.progress)
-        for name, image in bar:
-            r = loc.step(image)
+        for i, (name, image) in enumerate(bar):
+            r = loc.step(image) if odometry is None else loc.step(image, odometry=float(odometry[i]))
             if writer is not None:
                 writer.writerow(row(r, name))
                 f.flush()

@@ -120,9 +120,12 @@ def training_views(
 
 def stream_state(pair: RoutePair, feats: Features) -> dict[str, Any]:
     """The checkpoint block a streaming localiser needs: the reference's PCA features and image shape."""
+    dist = pair.reference.distance_along_m()
     return {
         "reference_features": feats.reference.cpu(),
         "frame_shape": [int(v) for v in pair.reference.image(0).shape],
+        # for streaming on distance steps (None: the reference has no distance)
+        "reference_distance_m": None if dist is None else torch.as_tensor(dist, dtype=torch.float64),
     }
 
 
@@ -130,7 +133,9 @@ def selection_views(cfg: DictConfig, pair: RoutePair, feats: Features, device: t
     """(1, R, P) one augmented view of the reference, for choices made on the reference alone.
 
     The first view of ``heads.augment`` when the heads train on views (its features are
-    then already cached), else of the default :class:`ConditionAugment`.
+    then already cached), else of the default :class:`ConditionAugment`. (Applying every
+    change at once, probability 1, was tried: on GardensPoint every window still matches
+    such a view perfectly, so it chooses the same.)
     """
     node = cfg.heads.get("augment") if "heads" in cfg else None
     augment = instantiate(node) if node is not None else ConditionAugment()

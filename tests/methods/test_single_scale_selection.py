@@ -31,21 +31,25 @@ def selected(results):
     return next(r for r in results if r.name == "single_scale_selected")
 
 
-def test_view_accuracy_is_counted_by_hand_and_picks_the_best_window():
+def test_view_recall_is_counted_by_hand_and_picks_the_best_window():
     g = torch.Generator().manual_seed(5)
     ref, _ = make(1, None)
     views = (ref + 1.5 * torch.randn(N, DIM, generator=g))[None]  # hard views: windows differ
     _, results = make(1, views)
     sel = selected(results)
-    acc = sel.extra["view_accuracy"]
+    acc = sel.extra["view_recall_at_100p"]
     # by hand for one window: match the view against the reference, count answers within 2 frames
     matcher = SequenceMatcher()
     from mspr_torch.matching import ScaleEmbeddings
 
     m = matcher(ScaleEmbeddings(8, views[0][None], ref[None])).match
-    ok = m.index >= 0  # unanswered frames count as missed
-    hand = float(((m.index - torch.arange(N)).abs() <= 2)[ok].float().sum()) / N
+    right = [(float(c), bool(i >= 0 and abs(int(i) - q) <= 2)) for q, (i, c) in enumerate(zip(m.index, m.cost))]
+    # by hand: accept in cost order until the first wrong answer; unanswered frames are missed
+    ranked = sorted((c, ok) for c, ok in right if c != float("inf"))
+    first_wrong = next((c for c, ok in ranked if not ok), float("inf"))
+    hand = sum(1 for c, ok in ranked if ok and c < first_wrong) / N
     assert abs(acc["s8"] - hand) < 1e-4
+    assert 0 < hand < 1  # the views are hard enough to tell windows apart
     best = max(acc.values())
     assert acc[f"s{sel.extra['window_length']}"] >= best - 0.005
     # the selected result is that window's own result

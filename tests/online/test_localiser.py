@@ -203,3 +203,34 @@ def test_one_window_diagonal_sums_equal_sequence_cost():
     loop = torch.tensor([[sum(float(rows[m, t, p + t]) for t in range(12)) for p in range(50 - 11)] for m in range(3)],
                         dtype=torch.float64)
     torch.testing.assert_close(diagonal_sums(rows), loop)
+
+
+def test_streaming_on_distance_steps_equals_batch_with_odometry():
+    # the demo route's query drives at 0.7-1.3x with a drifting odometer: batch matching
+    # resamples both traverses by distance; streaming gets the odometry frame by frame
+    from mspr_torch.data.synthetic import load_synthetic
+
+    pair = load_synthetic(n_frames=220, image_size=(32, 48), seed=1)
+    backbone = PixelsBackbone(image_size=(16, 24))
+    ref_raw = extract_features(pair.reference, backbone, progress=False)
+    pca = PCA(n_components=12).fit(ref_raw.double()).float()
+    reference, query = pca(ref_raw), pca(extract_features(pair.query, backbone, progress=False))
+    bank = HeadBank([Scale(size=s, offsets=2) for s in (4, 8, 16)], in_dim=12)
+    with torch.no_grad():
+        bank.L.add_(0.2 * torch.randn(bank.L.shape, generator=torch.Generator().manual_seed(1)))
+    matcher = SequenceMatcher()
+    inputs = build_inputs(pair, reference, query, bank, matcher, torch.device("cpu"), centring="causal",
+                          centring_warmup_frames=WARMUP, resample_step_m="auto", speed_search=None)
+    assert inputs.resampled is not None
+    match = MultiScale(verifier=CoarseToFine).run("multi_scale", inputs).results[0].match
+    loc = Localiser(backbone=backbone, pca=pca, bank=bank, reference=reference,
+                    verifier=CoarseToFine(matcher=matcher), warmup_frames=WARMUP,
+                    reference_distance_m=pair.reference.distance_along_m(), step_m="auto")
+    assert loc.distance_steps and loc.step_m == pytest.approx(float(np.median(np.diff(pair.reference.distance_along_m()))))
+    odo = pair.query.distance_along_m()
+    results = [loc.step(pair.query.image(i), odometry=float(odo[i])) for i in range(len(pair.query))]
+    assert_same(results, match)
+    with pytest.raises(ValueError, match="pass odometry="):
+        loc.step(pair.query.image(0))
+    with pytest.raises(ValueError, match="must not decrease"):
+        loc.step(pair.query.image(0), odometry=float(odo[-1]) - 5.0)
