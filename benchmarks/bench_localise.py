@@ -117,6 +117,8 @@ def main() -> None:
 
     b_equal = min(batch(None) for _ in range(2))
     b_speed = batch(SpeedSearch()) if args.speed_search else None
+    print(f"python benchmarks/bench_localise.py {' '.join(sys.argv[1:])}  (torch {torch.__version__}, "
+          f"python {platform.python_version()}, {platform.platform()})")
     print(f"streaming Localiser, reference {n} frames, 20 heads (sizes {SIZES} x 4 offsets), P={p}, "
           f"Gist 48x64, {args.threads} threads on {dev} ({platform.processor() or platform.machine()}):")
     print(f"  per frame: {t_ms:.1f} ms median (p95 {p95:.1f} ms) = features {f_ms:.1f} ms + matching and "
