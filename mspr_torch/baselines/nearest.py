@@ -9,6 +9,8 @@ stays bounded for long routes; device and dtype follow the inputs.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import torch
 
 from mspr_torch.match import Match
@@ -55,16 +57,44 @@ def nearest_neighbour(
     if not query_feats.is_floating_point():
         query_feats = query_feats.float()
     ref = ref_feats.to(device=query_feats.device, dtype=query_feats.dtype)
-    n_q, n_r = query_feats.shape[0], ref.shape[0]
-    kk = min(k, n_r)
-    chunk = chunk_size or max(1, _CHUNK_ELEMENTS // n_r)
     ref_sq = (ref * ref).sum(dim=1)  # (R,)
-    cost = query_feats.new_empty(n_q)
-    ranked = torch.full((n_q, k), -1, dtype=torch.long, device=query_feats.device)
-    for a in range(0, n_q, chunk):
-        q = query_feats[a : a + chunk]
-        dist = (q * q).sum(dim=1, keepdim=True) + ref_sq - 2.0 * (q @ ref.T)  # (Qc, R)
-        top_dist, top_idx = dist.clamp_min_(0.0).topk(kk, dim=1, largest=False)  # sorted
+
+    def distances(rows: slice) -> torch.Tensor:
+        q = query_feats[rows]
+        return ((q * q).sum(dim=1, keepdim=True) + ref_sq - 2.0 * (q @ ref.T)).clamp_min_(0.0)  # (Qc, R)
+
+    return nearest_by(distances, query_feats.shape[0], ref.shape[0], k, query_feats.dtype, query_feats.device,
+                      chunk_size=chunk_size)
+
+
+def nearest_by(
+    distances: Callable[[slice], torch.Tensor],
+    n_query: int,
+    n_ref: int,
+    k: int,
+    dtype: torch.dtype,
+    device: torch.device,
+    *,
+    chunk_size: int | None = None,
+) -> Match:
+    """The k nearest reference frames of every query frame under a given distance.
+
+    Args:
+        distances: ``rows -> (Qc, R)`` distances of the query frames ``rows`` (a slice)
+            to every reference frame; called once per chunk of query frames.
+        n_query: Q. n_ref: R. k: shortlist length (padded with -1 when R < k).
+        dtype, device: of the costs.
+        chunk_size: query frames per block (default: about 2^24 / R).
+
+    Returns:
+        :class:`Match` with (Q,) nearest index, (Q,) cost (its distance), (Q, k) ranked.
+    """
+    kk = min(k, n_ref)
+    chunk = chunk_size or max(1, _CHUNK_ELEMENTS // n_ref)
+    cost = torch.empty(n_query, dtype=dtype, device=device)
+    ranked = torch.full((n_query, k), -1, dtype=torch.long, device=device)
+    for a in range(0, n_query, chunk):
+        top_dist, top_idx = distances(slice(a, a + chunk)).topk(kk, dim=1, largest=False)  # sorted
         cost[a : a + chunk] = top_dist[:, 0]
         ranked[a : a + chunk, :kk] = top_idx
     return Match(ranked[:, 0].clone(), cost, ranked)

@@ -12,13 +12,11 @@ from __future__ import annotations
 
 import torch
 
+from mspr_torch.baselines.nearest import nearest_by
 from mspr_torch.match import Match
 from mspr_torch.methods.base import Method
 from mspr_torch.methods.inputs import MethodInputs
 from mspr_torch.methods.results import MethodOutput, MethodResult
-
-# Elements of one (Qc, R) correlation block; about 64 MiB in float32.
-_CHUNK_ELEMENTS = 1 << 24
 
 
 def average_ranks(x: torch.Tensor) -> torch.Tensor:
@@ -86,18 +84,12 @@ def spearman_nearest_neighbour(
     dtype = query_feats.dtype if query_feats.is_floating_point() else torch.float32
     device = query_feats.device
     ref = _standardised_ranks(ref_feats.to(device), dtype)  # [R,E]
-    n_q, n_r = query_feats.shape[0], ref.shape[0]
-    kk = min(k, n_r)
-    chunk = chunk_size or max(1, _CHUNK_ELEMENTS // n_r)
-    cost = torch.empty(n_q, dtype=dtype, device=device)
-    ranked = torch.full((n_q, k), -1, dtype=torch.long, device=device)
-    for a in range(0, n_q, chunk):
-        q = _standardised_ranks(query_feats[a : a + chunk], dtype)  # [Qc,E]
-        dist = 1.0 - q @ ref.T  # [Qc,R] 1 - rho
-        top_dist, top_idx = dist.clamp_(0.0, 2.0).topk(kk, dim=1, largest=False)  # sorted
-        cost[a : a + chunk] = top_dist[:, 0]
-        ranked[a : a + chunk, :kk] = top_idx
-    return Match(ranked[:, 0].clone(), cost, ranked)
+
+    def distances(rows: slice) -> torch.Tensor:
+        q = _standardised_ranks(query_feats[rows], dtype)  # [Qc,E]
+        return (1.0 - q @ ref.T).clamp_(0.0, 2.0)  # [Qc,R] 1 - rho
+
+    return nearest_by(distances, query_feats.shape[0], ref.shape[0], k, dtype, device, chunk_size=chunk_size)
 
 
 class SpearmanNearestNeighbour(Method):
