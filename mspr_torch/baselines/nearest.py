@@ -43,17 +43,7 @@ def nearest_neighbour(
         its squared distance (lower = more confident) and (Q, k) ranked references,
         nearest first.
     """
-    if query_feats.ndim != 2 or ref_feats.ndim != 2 or query_feats.shape[1] != ref_feats.shape[1]:
-        raise ValueError(
-            f"query_feats and ref_feats must be (Q, E) and (R, E) with the same E, got "
-            f"{tuple(query_feats.shape)} and {tuple(ref_feats.shape)}"
-        )
-    if ref_feats.shape[0] == 0:
-        raise ValueError("ref_feats must hold at least one reference frame, got R = 0")
-    if k < 1:
-        raise ValueError(f"k must be >= 1, got {k}")
-    if chunk_size is not None and chunk_size < 1:
-        raise ValueError(f"chunk_size must be >= 1 or None, got {chunk_size}")
+    check_nearest_args(query_feats, ref_feats, k, chunk_size)
     if not query_feats.is_floating_point():
         query_feats = query_feats.float()
     ref = ref_feats.to(device=query_feats.device, dtype=query_feats.dtype)
@@ -65,6 +55,26 @@ def nearest_neighbour(
 
     return nearest_by(distances, query_feats.shape[0], ref.shape[0], k, query_feats.dtype, query_feats.device,
                       chunk_size=chunk_size)
+
+
+def check_nearest_args(
+    query_feats: torch.Tensor, ref_feats: torch.Tensor, k: int, chunk_size: int | None, *, min_dim: int = 1,
+    min_dim_reason: str = "",
+) -> None:
+    """ValueError unless features are (Q, E) and (R >= 1, E >= ``min_dim``), k >= 1, chunk_size >= 1 or None."""
+    if query_feats.ndim != 2 or ref_feats.ndim != 2 or query_feats.shape[1] != ref_feats.shape[1]:
+        raise ValueError(
+            f"query_feats and ref_feats must be (Q, E) and (R, E) with the same E, got "
+            f"{tuple(query_feats.shape)} and {tuple(ref_feats.shape)}"
+        )
+    if ref_feats.shape[0] == 0:
+        raise ValueError("ref_feats must hold at least one reference frame, got R = 0")
+    if query_feats.shape[1] < min_dim:
+        raise ValueError(f"{min_dim_reason} needs E >= {min_dim} values per frame, got E = {query_feats.shape[1]}")
+    if k < 1:
+        raise ValueError(f"k must be >= 1, got {k}")
+    if chunk_size is not None and chunk_size < 1:
+        raise ValueError(f"chunk_size must be >= 1 or None, got {chunk_size}")
 
 
 def nearest_by(

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import torch
 
-from mspr_torch.baselines.nearest import nearest_by
+from mspr_torch.baselines.nearest import check_nearest_args, nearest_by
 from mspr_torch.match import Match
 from mspr_torch.methods.base import Method
 from mspr_torch.methods.inputs import MethodInputs
@@ -66,21 +66,7 @@ def spearman_nearest_neighbour(
         :class:`Match` with (Q,) index of the best reference frame, (Q,) cost =
         ``1 - rho`` in [0, 2] (lower = more confident), (Q, k) ranked references.
     """
-    if query_feats.ndim != 2 or ref_feats.ndim != 2 or query_feats.shape[1] != ref_feats.shape[1]:
-        raise ValueError(
-            f"query_feats and ref_feats must be (Q, E) and (R, E) with the same E, got "
-            f"{tuple(query_feats.shape)} and {tuple(ref_feats.shape)}"
-        )
-    if ref_feats.shape[0] == 0:
-        raise ValueError("ref_feats must hold at least one reference frame, got R = 0")
-    if query_feats.shape[1] < 2:
-        raise ValueError(
-            f"Spearman correlation needs E >= 2 values per frame, got E = {query_feats.shape[1]}"
-        )
-    if k < 1:
-        raise ValueError(f"k must be >= 1, got {k}")
-    if chunk_size is not None and chunk_size < 1:
-        raise ValueError(f"chunk_size must be >= 1 or None, got {chunk_size}")
+    check_nearest_args(query_feats, ref_feats, k, chunk_size, min_dim=2, min_dim_reason="Spearman correlation")
     dtype = query_feats.dtype if query_feats.is_floating_point() else torch.float32
     device = query_feats.device
     ref = _standardised_ranks(ref_feats.to(device), dtype)  # [R,E]
