@@ -45,6 +45,15 @@ speed_search:
   profile_frames: 48  # refine: the grid's speeds -> a running-median profile; match along it (0: off)
   refine_factors: [0.92, 0.96, 1.04, 1.08]   # relative speeds around the profile, with 1
   min_windows: 4      # auto: only when min_speed x query frames >= this x the longest window
+  # Multi-scale methods: the speed profile from a causal monotone alignment of the finest
+  # scale's frames (alignment), or from each frame's best grid speed (grid, as above).
+  profile: grid
+  alignment:
+    step_penalty: 0.3     # cost (z-scored distance) per frame a step differs from one
+    restart_penalty: 10.0 # cost of starting a new path
+    max_step: 3           # the most reference frames one query frame may advance
+    fit_frames: 48        # frames of the traced-back path the speed is fitted on
+    fit_degree: 2         # 2: slope of a quadratic at the newest frame (no lag); 1: a line
 
 # Method whose recall at 100 % precision train.py returns (the objective of sweeps).
 objective: multi_scale

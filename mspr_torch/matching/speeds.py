@@ -18,15 +18,17 @@ of a confident false match (measured in ``docs/design.md``).
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 
 import numpy as np
 import torch
 
 from mspr_torch.match import Match
+from mspr_torch.matching.alignment import AlignmentProfile
 from mspr_torch.matching.resample import ResampledTraverse, match_to_frames, resample_by_distance
 
 WHEN = ("auto", "always", "never")
+PROFILES = ("grid", "alignment", "both")
 
 
 class SpeedSearch:
@@ -57,6 +59,14 @@ class SpeedSearch:
             and long windows drift off a slightly wrong speed; the profile follows the
             actual one.
         refine_factors: relative speeds around the profile tried when refining.
+        profile: where multi-scale methods take the speed profile from: "alignment"
+            (a causal monotone alignment of the finest scale's frames,
+            :mod:`mspr_torch.matching.alignment`; the grid is then not verified) or
+            "grid" (each frame's best constant hypothesis, as above) or "both" (the
+            answers along either profile compete frame by frame). Single-scale
+            methods always take each frame's best grid hypothesis.
+        alignment: the alignment's settings (an :class:`AlignmentProfile` or its
+            keyword arguments).
     """
 
     def __init__(
@@ -70,6 +80,8 @@ class SpeedSearch:
         profile_frames: int = 48,
         refine_factors: Sequence[float] = (0.92, 0.96, 1.04, 1.08),
         min_windows: float = 4.0,
+        profile: str = "grid",
+        alignment: AlignmentProfile | Mapping | None = None,
     ) -> None:
         if when not in WHEN:
             raise ValueError(f"speed_search.when must be one of {WHEN}, got {when!r}")
@@ -97,6 +109,16 @@ class SpeedSearch:
         if not min_windows >= 0:
             raise ValueError(f"speed_search.min_windows must be >= 0, got {min_windows!r}")
         self.min_windows = float(min_windows)
+        if profile not in PROFILES:
+            raise ValueError(f"speed_search.profile must be one of {PROFILES}, got {profile!r}")
+        self.profile = profile
+        if alignment is None:
+            alignment = AlignmentProfile()
+        elif isinstance(alignment, Mapping):
+            alignment = AlignmentProfile(**{str(k): v for k, v in alignment.items()})
+        elif not isinstance(alignment, AlignmentProfile):
+            raise TypeError(f"speed_search.alignment must be an AlignmentProfile or a mapping, got {alignment!r}")
+        self.alignment = alignment
 
     @property
     def speeds(self) -> tuple[float, ...]:
@@ -152,7 +174,7 @@ class SpeedSearch:
 
     def __repr__(self) -> str:
         return (f"SpeedSearch(min_speed={self.min_speed}, max_speed={self.max_speed}, "
-                f"count={self.count}, when={self.when!r})")
+                f"count={self.count}, when={self.when!r}, profile={self.profile!r})")
 
 
 def query_steps(n_query: int, speed: float) -> ResampledTraverse:

@@ -66,14 +66,25 @@ class MultiScale(Method):
         # Every scale of a hypothesis sees the query resampled alike: one speed per anchor.
         base = inputs.scales(self.embeddings)
         sizes = [s.size for s in base]
-        runs, match, winner = self._best_of(verifier, list(inputs.hypotheses(self.embeddings)), inputs, sizes)
-        n_runs = len(runs)
-        if inputs.speed_search and inputs.speed_profile_frames:
-            # again along the speed profile the grid found, and around it
-            estimate = interpolated_speed([h.to_frames(ms.match) for h, ms in runs], [h.speed for h, _ in runs])
-            profile = speed_profile(estimate, inputs.speed_profile_frames)
-            around = [inputs.along(self.embeddings, profile * f) for f in inputs.refine_factors]
-            runs, match, winner = self._best_of(verifier, around, inputs, sizes)
+        # the alignment's profile resamples frames matched as they are (not distance steps)
+        source = inputs.speed.profile if inputs.speed_search and inputs.resampled is None else "grid"
+        candidates: list = []
+        n_runs = 0
+        if source in ("grid", "both"):
+            runs, match, winner = self._best_of(verifier, list(inputs.hypotheses(self.embeddings)), inputs, sizes)
+            n_runs = len(runs)
+            if inputs.speed_search and inputs.speed_profile_frames:
+                # again along the speed profile the grid found, and around it
+                estimate = interpolated_speed([h.to_frames(ms.match) for h, ms in runs], [h.speed for h, _ in runs])
+                profile = speed_profile(estimate, inputs.speed_profile_frames)
+                candidates += [inputs.along(self.embeddings, profile * f) for f in inputs.refine_factors]
+        if source in ("alignment", "both"):
+            # one visual odometer for all scales: the finest scale's frames aligned monotonically
+            fine = base[0]
+            profile = inputs.speed.alignment.profile(fine.query[0], fine.ref[0])
+            candidates += [inputs.along(self.embeddings, profile * f) for f in inputs.refine_factors]
+        if candidates:
+            runs, match, winner = self._best_of(verifier, candidates, inputs, sizes)
             n_runs += len(runs)
         extra = {"mode": runs[0][1].mode}
         if inputs.speed_search:

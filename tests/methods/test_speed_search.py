@@ -92,3 +92,23 @@ def test_short_routes_stay_at_equal_speed(traverses):
     forced = build_inputs(sub, ref[:n], qry[:n], bank, SequenceMatcher(), torch.device("cpu"),
                           speed_search=SpeedSearch(when="always"))
     assert forced.speed_search and len(forced.speeds) == 17
+
+
+def test_alignment_profile_follows_a_smooth_speed_profile(traverses):
+    # Measured on this seed (R@100P / AUC of multi_scale): grid 0.077 / 0.959, alignment
+    # 0.882 / 0.985, both 0.994 / 0.994; the best single scale with the grid 0.987 / 0.988.
+    # Constant hypotheses fit no 24-frame window of a speed that keeps changing; the
+    # alignment's profile does.
+    pair, ref, qry = traverses
+    params = {"speed_lo": 0.7, "speed_hi": 1.4, "period_frames": 300}
+    variant = speed_variant(pair, "smooth", drop_distance=True, **params)
+    at = torch.as_tensor(variant_frames(N, "smooth", **params))
+    grid, _, _ = run(variant, ref, qry[at], SpeedSearch(profile="grid"))
+    both, best_single, match = run(variant, ref, qry[at], SpeedSearch(profile="both"))
+    assert both.recall_at_100p >= 0.95 and both.auc >= 0.97
+    assert both.recall_at_100p >= grid.recall_at_100p + 0.5
+    assert both.auc >= best_single.auc - 0.01
+    # the reported speeds span the profile's range
+    answered = torch.isfinite(match.speed)
+    lo, hi = np.quantile(match.speed[answered].numpy(), [0.05, 0.95])
+    assert lo < 0.8 and hi > 1.25
