@@ -33,7 +33,14 @@ from collections.abc import Callable
 
 import torch
 
-from mspr_torch.matching import ScaleEmbeddings, SequenceMatcher, SpeedSearch, pairwise_sq_dist, query_steps
+from mspr_torch.matching import (  # noqa: E402
+    ScaleDistances,
+    ScaleEmbeddings,
+    SequenceMatcher,
+    SpeedSearch,
+    pairwise_sq_dist,
+    query_steps,
+)
 
 SIZES = (6, 12, 24, 48, 96)
 
@@ -139,12 +146,25 @@ def bench_speed_search(n: int, dim: int, dev: torch.device, repeat: int, t_equal
                 elif sc.size <= steps[v].numel():
                     SequenceMatcher()(ScaleEmbeddings(sc.size, sc.query[:, steps[v]], sc.ref))
 
+    def shared() -> None:
+        # the pipeline's default: each head's distances once, every hypothesis shows its rows
+        for sc in scales:
+            matcher = SequenceMatcher()
+            dist = matcher.frame_distances(sc, sc.query)
+            for v in speeds:
+                at = None if v == 1.0 else steps[v]
+                if at is None or sc.size <= at.numel():
+                    matcher(ScaleDistances(sc.size, dist, at))
+
     lines = SequenceMatcher(speeds=list(speeds))
+    t_shared = _median_time(shared, dev, max(1, repeat // 2))
     t_hyp = _median_time(hypotheses, dev, max(1, repeat // 2))
     t_line = _median_time(lambda: run_all(scales, lines), dev, max(1, repeat // 2))
     print(f"(4) speed search, E={dim}, 20 heads on {n} x {n}, {len(speeds)} speeds 0.5-2x: "
-          f"{t_hyp:.2f} s with the query resampled per hypothesis (the pipeline's; "
-          f"{t_hyp / t_equal:.1f}x equal speed), {t_line:.2f} s with straight-line search "
+          f"{t_shared:.2f} s with one distance matrix per head shared by the hypotheses (the "
+          f"pipeline's default; {t_shared / t_equal:.1f}x equal speed), {t_hyp:.2f} s with "
+          f"distances per hypothesis ({t_hyp / t_equal:.1f}x; the pipeline above "
+          f"speed_search.shared_distances_gb), {t_line:.2f} s with straight-line search "
           f"(matching.speeds); equal speed {t_equal:.2f} s")
 
 

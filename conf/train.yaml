@@ -45,6 +45,7 @@ speed_search:
   profile_frames: 48  # refine: the grid's speeds -> a running-median profile; match along it (0: off)
   refine_factors: [0.92, 0.96, 1.04, 1.08]   # relative speeds around the profile, with 1
   min_windows: 4      # auto: only when min_speed x query frames >= this x the longest window
+  shared_distances_gb: 2.0  # hypotheses share each head's distance matrix when all fit (0: never)
   # Multi-scale methods: the speed profile from a causal monotone alignment of the finest
   # scale's frames (alignment), or from each frame's best grid speed (grid, as above).
   profile: grid

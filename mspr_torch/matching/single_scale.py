@@ -139,33 +139,63 @@ class ScaleEmbeddings:
 
 @dataclass(frozen=True)
 class ScaleDistances:
-    """One scale's frame distances, already computed (the streaming localiser's rows).
+    """One scale's frame distances, already computed.
 
     Everything :class:`SequenceMatcher` and the verifiers do with a
     :class:`ScaleEmbeddings` they do with these rows, which must be the distances
-    :meth:`SequenceMatcher.frame_distances` gives for the scale's embeddings.
+    :meth:`SequenceMatcher.frame_distances` gives for the scale's embeddings. The
+    streaming localiser holds its recent rows so; speed hypotheses share one matrix
+    of every query frame, each showing its own sequence of rows (``frames``).
 
     Attributes:
         size: S, window length in frames.
-        dist: (M, Q, R) distances of Q query frames to every reference frame per head.
+        dist: (M, N, R) distances of N query frames to every reference frame per head.
+        frames: optional (Q,) long, the row of ``dist`` at each of the Q query steps
+            (a query resampled under a speed hypothesis: rows repeated or skipped);
+            None: the N rows as they are (Q = N).
     """
 
     size: int
     dist: torch.Tensor
+    frames: torch.Tensor | None = None
 
     def __post_init__(self) -> None:
         d = self.dist
         if not isinstance(d, torch.Tensor) or d.ndim != 3:
             raise ValueError("ScaleDistances: dist must be an (M, Q, R) tensor")
-        if not isinstance(self.size, int) or not 1 <= self.size <= min(d.shape[1], d.shape[2]):
+        f = self.frames
+        if f is not None:
+            if not isinstance(f, torch.Tensor) or f.ndim != 1 or f.dtype != torch.long:
+                raise ValueError("ScaleDistances: frames must be a (Q,) long tensor")
+            if f.numel() and (int(f.min()) < 0 or int(f.max()) >= d.shape[1]):
+                raise ValueError(f"ScaleDistances: frames must index the {d.shape[1]} rows of dist")
+        if not isinstance(self.size, int) or not 1 <= self.size <= min(self.n_query, d.shape[2]):
             raise ValueError(
-                f"ScaleDistances: size must be an int in 1..min(Q, R) = {min(d.shape[1], d.shape[2])}, "
+                f"ScaleDistances: size must be an int in 1..min(Q, R) = {min(self.n_query, d.shape[2])}, "
                 f"got {self.size!r}"
             )
 
+    def rows(self, rows: torch.Tensor | slice) -> torch.Tensor:
+        """(M, n, R) the distances of the selected query steps."""
+        if self.frames is None:
+            return self.dist[:, rows]
+        return self.dist[:, self.frames[rows].to(self.dist.device)]
+
+    def copy_rows(self, lo: int, hi: int, out: torch.Tensor) -> None:
+        """Write the distances of query steps lo .. hi - 1 into ``out`` (M, hi - lo, R), any strides."""
+        if self.frames is None:
+            out.copy_(self.dist[:, lo:hi])
+            return
+        idx = self.frames[lo:hi].to(self.dist.device)
+        if out.dtype != self.dist.dtype:
+            out.copy_(self.dist[:, idx])
+            return
+        for h in range(self.dist.shape[0]):  # straight into the (strided) buffer, no temporary
+            torch.index_select(self.dist[h], 0, idx, out=out[h])
+
     @property
     def n_query(self) -> int:
-        return self.dist.shape[1]
+        return self.dist.shape[1] if self.frames is None else self.frames.numel()
 
     @property
     def n_ref(self) -> int:
@@ -378,7 +408,7 @@ class SequenceMatcher(nn.Module):
     def distance_rows(self, scale: ScaleEmbeddings | ScaleDistances, rows: torch.Tensor | slice) -> torch.Tensor:
         """(M, n, R) normalised squared distances of the selected query frames to all references."""
         if isinstance(scale, ScaleDistances):
-            return scale.dist[:, rows]
+            return scale.rows(rows)
         return self._normalise(pairwise_sq_dist(scale.query[:, rows], scale.ref))
 
     def _normalise(self, dist: torch.Tensor) -> torch.Tensor:
@@ -419,7 +449,7 @@ class SequenceMatcher(nn.Module):
         buf, work = ws.get(scale.n_heads, n, width, acc, scale.device)
         u = buf[:, :, :n_r]  # [M, n, R], row stride = width
         if isinstance(scale, ScaleDistances):
-            u[:, :have] = scale.dist[:, w0 : w0 + have]
+            scale.copy_rows(w0, w0 + have, u[:, :have])
         else:
             u[:, :have] = self.frame_distances(scale, scale.query[:, w0 : w0 + have], ref_aug)
         u[:, have:] = 0
@@ -468,6 +498,37 @@ class SequenceMatcher(nn.Module):
                 R with speeds (+inf where a line leaves the reference).
             choice: (k, P) long, ``head * V + speed_index`` of the best (the lowest on ties).
         """
+        seq, cast = self._window_seq(scale, starts, normalise_windows)
+        cost, choice = _best_over_heads(seq)
+        return cost.to(cast), choice
+
+    def window_best(
+        self, scale: ScaleEmbeddings | ScaleDistances, starts: torch.Tensor, *, normalise_windows: bool = False
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """As :meth:`window_costs`, with each window's best start, and its head only there.
+
+        Multi-scale verification needs the whole cost rows but the head only at each
+        row's best start, so the (k, P) map of heads is never built.
+
+        Returns:
+            cost: (k, P) best cost over heads (and speeds), as :meth:`window_costs`.
+            best: (k,) each row's lowest cost. arg: (k,) long its start (the first on ties).
+            head: (k,) long ``head * V + speed_index`` reaching it there (the lowest on ties).
+        """
+        seq, cast = self._window_seq(scale, starts, normalise_windows)
+        cost = seq[0].clone()
+        for h in range(1, seq.shape[0]):
+            torch.minimum(cost, seq[h], out=cost)
+        cost = cost.to(cast)
+        best, arg = cost.min(dim=1)
+        at_best = seq.gather(2, arg.to(seq.device)[None, :, None].expand(seq.shape[0], -1, 1)).squeeze(2)  # [M', k]
+        head = (at_best.to(cast) == best[None]).to(torch.uint8).argmax(0)  # the first head reaching the best
+        return cost, best, arg, head
+
+    def _window_seq(
+        self, scale: ScaleEmbeddings | ScaleDistances, starts: torch.Tensor, normalise_windows: bool
+    ) -> tuple[torch.Tensor, torch.dtype]:
+        """(M', k, P) costs of the windows under every head (and speed), and the dtype to return."""
         size = scale.size
         w0, w1 = int(starts[0]), int(starts[-1])
         rows = starts - w0
@@ -484,16 +545,14 @@ class SequenceMatcher(nn.Module):
                 seq = seq[:, rows]  # [M*V, k, P]
             if normalise_windows:  # lines that leave the reference are +inf
                 seq = zscore_rows(seq, ignore_inf=True, out=seq)
-            cost, choice = _best_over_heads(seq)
-            return cost, choice
+            return seq, seq.dtype
         if isinstance(scale, ScaleDistances) and starts.numel() == 1:
             # One window of given rows (the streaming localiser's current frame): its
             # diagonals read in place, no copy into work buffers.
-            seq = diagonal_sums(scale.dist[:, w0 : w0 + size].to(accumulation_dtype(scale.dtype)))[:, None]
+            seq = diagonal_sums(scale.rows(slice(w0, w0 + size)).to(accumulation_dtype(scale.dtype)))[:, None]
             if normalise_windows:
                 seq = zscore_rows(seq, out=seq)
-            cost, choice = _best_over_heads(seq)
-            return cost.to(scale.dtype), choice
+            return seq, scale.dtype
         # Windows of a chunk span (k - 1) stride + S <= k S rows (stride <= S), so
         # contiguous rows are never more work than per-window blocks.
         seq = self._chunk_sums(
@@ -503,8 +562,7 @@ class SequenceMatcher(nn.Module):
             seq = seq[:, rows]  # [M, k, P]
         if normalise_windows:
             seq = zscore_rows(seq, out=seq)
-        cost, choice = _best_over_heads(seq)
-        return cost.to(scale.dtype), choice
+        return seq, scale.dtype
 
     def windows_per_chunk(self) -> int:
         """Query windows per chunk, so that a chunk spans about ``chunk_rows`` query rows."""
@@ -546,14 +604,14 @@ class SequenceMatcher(nn.Module):
             ScaleMatch with per-window hypotheses and the per-frame Match.
         """
         size, n_q, n_r = scale.size, scale.n_query, scale.n_ref
-        dev = scale.query.device
+        dev = scale.device
         starts = self.window_starts(size, n_q, dev)
         n_win = starts.numel()
         n_speed = len(self.speeds or [1.0])
         speeds = self._speed_values(dev)
         top = min(self.top_k, n_r - size + 1)
         ref_start = torch.full((n_win,), -1, dtype=torch.long, device=dev)
-        cost = torch.full((n_win,), float("inf"), dtype=scale.query.dtype, device=dev)
+        cost = torch.full((n_win,), float("inf"), dtype=scale.dtype, device=dev)
         choice = torch.zeros(n_win, dtype=torch.long, device=dev)
         ranked_start = torch.full((n_win, top), -1, dtype=torch.long, device=dev)
         if self.speeds is None:
@@ -574,7 +632,7 @@ class SequenceMatcher(nn.Module):
         match = self.frame_match(
             starts, ref_start, cost, window_speed, size, n_q, n_r, ranked_start=ranked_start
         )
-        return ScaleMatch(size, match, starts, ref_start, cost, head, window_speed.to(scale.query.dtype))
+        return ScaleMatch(size, match, starts, ref_start, cost, head, window_speed.to(scale.dtype))
 
     def _forward_equal_speed(
         self,

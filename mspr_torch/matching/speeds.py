@@ -67,6 +67,9 @@ class SpeedSearch:
             methods always take each frame's best grid hypothesis.
         alignment: the alignment's settings (an :class:`AlignmentProfile` or its
             keyword arguments).
+        shared_distances_gb: hypotheses share one distance matrix per head (computed
+            once) when all scales' matrices fit in this many GiB; above it (or at 0) each
+            hypothesis computes its own rows, in chunks.
     """
 
     def __init__(
@@ -82,6 +85,7 @@ class SpeedSearch:
         min_windows: float = 4.0,
         profile: str = "grid",
         alignment: AlignmentProfile | Mapping | None = None,
+        shared_distances_gb: float = 2.0,
     ) -> None:
         if when not in WHEN:
             raise ValueError(f"speed_search.when must be one of {WHEN}, got {when!r}")
@@ -119,6 +123,9 @@ class SpeedSearch:
         elif not isinstance(alignment, AlignmentProfile):
             raise TypeError(f"speed_search.alignment must be an AlignmentProfile or a mapping, got {alignment!r}")
         self.alignment = alignment
+        if not (shared_distances_gb >= 0 and math.isfinite(shared_distances_gb)):
+            raise ValueError(f"speed_search.shared_distances_gb must be >= 0, got {shared_distances_gb!r}")
+        self.shared_distances_gb = float(shared_distances_gb)
 
     @property
     def speeds(self) -> tuple[float, ...]:

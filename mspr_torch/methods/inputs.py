@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import torch
@@ -23,6 +23,7 @@ from mspr_torch.heads import HeadBank
 from mspr_torch.match import Match
 from mspr_torch.matching import (
     ResampledTraverse,
+    ScaleDistances,
     ScaleEmbeddings,
     SequenceMatcher,
     SpeedSearch,
@@ -69,6 +70,7 @@ class MethodInputs:
     device: torch.device
     speed: SpeedSearch | None = None
     reference_views: torch.Tensor | None = None
+    _shared: dict = field(default_factory=dict, repr=False)
 
     @property
     def speeds(self) -> tuple[float, ...]:
@@ -116,15 +118,13 @@ class MethodInputs:
         for the smallest window are left out.
         """
         base = self.scales(embeddings)
+        shared = self._shared_distances(embeddings)
         for v in self.speeds:
             if v == 1.0:
-                yield SpeedHypothesis(1.0, base, self.to_frames)
+                yield SpeedHypothesis(1.0, self._resampled_scales(base, shared, None), self.to_frames)
                 continue
             steps = query_steps(base[0].n_query, v)
-            at = steps.frames.to(self.device)
-            scales = tuple(
-                ScaleEmbeddings(s.size, s.query[:, at], s.ref) for s in base if s.size <= at.numel()
-            )
+            scales = self._resampled_scales(base, shared, steps.frames.to(self.device))
             if scales:
                 yield SpeedHypothesis(v, scales, _composed(self.to_frames, steps, v), steps)
 
@@ -136,10 +136,49 @@ class MethodInputs:
         if self.resampled is not None:
             raise ValueError("a speed profile applies to frames matched as they are, not to distance steps")
         steps = query_steps_along(speed)
-        at = steps.frames.to(self.device)
         base = self.scales(embeddings)
-        scales = tuple(ScaleEmbeddings(s.size, s.query[:, at], s.ref) for s in base if s.size <= at.numel())
+        scales = self._resampled_scales(base, self._shared_distances(embeddings), steps.frames.to(self.device))
         return SpeedHypothesis(float("nan"), scales, _composed(self.to_frames, steps, speed), steps)
+
+    def _resampled_scales(
+        self, base: tuple[ScaleEmbeddings, ...], shared: tuple[torch.Tensor, ...] | None, at: torch.Tensor | None
+    ) -> tuple[ScaleEmbeddings | ScaleDistances, ...]:
+        """Each scale that fits with its query shown at steps ``at`` (None: as it is)."""
+        if shared is None:
+            if at is None:
+                return base
+            return tuple(ScaleEmbeddings(s.size, s.query[:, at], s.ref) for s in base if s.size <= at.numel())
+        n = base[0].n_query if at is None else at.numel()
+        return tuple(ScaleDistances(s.size, d, at) for s, d in zip(base, shared) if s.size <= n)
+
+    def _shared_distances(self, embeddings: str) -> tuple[torch.Tensor, ...] | None:
+        """Per scale its (M, Q, R) frame distances, computed once for all speed hypotheses.
+
+        Every hypothesis shows the query's frames in another order (repeated, skipped),
+        so their distance rows are rows of one matrix per head. Held only when all
+        scales' matrices fit in ``speed.shared_distances_gb`` (embeddings shared by
+        several scales, as the PCA features of the Euclidean metric, count once);
+        None otherwise (each hypothesis then computes its own rows).
+        """
+        if self.speed is None or self.speed.shared_distances_gb <= 0:
+            return None
+        if embeddings in self._shared:
+            return self._shared[embeddings]
+        base = self.scales(embeddings)
+        matcher = self.matcher.equal_speed()
+        keys = [(s.query.data_ptr(), s.ref.data_ptr(), tuple(s.query.shape), tuple(s.ref.shape)) for s in base]
+        unique = {k: s for k, s in zip(keys, base)}
+        total = sum(s.n_heads * s.n_query * s.n_ref * s.query.element_size() for s in unique.values())
+        if total > self.speed.shared_distances_gb * 2**30:
+            log.info("speed hypotheses compute their own distances: all scales' matrices need %.1f GiB "
+                     "(speed_search.shared_distances_gb=%g)", total / 2**30, self.speed.shared_distances_gb)
+            self._shared[embeddings] = None
+            return None
+        with torch.inference_mode():
+            dist = {k: matcher.frame_distances(s, s.query) for k, s in unique.items()}
+        out = tuple(dist[k] for k in keys)
+        self._shared[embeddings] = out
+        return out
 
     def scales(self, embeddings: str) -> tuple[ScaleEmbeddings, ...]:
         """The per-scale inputs of ``embeddings``: "learned" or "euclidean"."""

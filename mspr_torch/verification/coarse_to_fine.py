@@ -185,13 +185,12 @@ class CoarseToFine(nn.Module):
                 anc = anchors[win]
                 rows = []  # per available scale (k, P_s) costs
                 for si, (s, a) in enumerate(zip(sub, sub_alpha)):
-                    cost, choice = mt.window_costs(
+                    cost, best, arg, head = mt.window_best(
                         s, anc - a, normalise_windows=self.rule.normalise_windows
                     )
-                    best, arg = cost.min(dim=1)
                     hyp_start[si, win] = arg
                     hyp_cost[si, win] = best
-                    hyp_head[si, win] = choice.gather(1, arg[:, None]).squeeze(1)
+                    hyp_head[si, win] = head
                     rows.append(cost)
                 chunk = WindowChunk(
                     rows, hyp_start[:n_sc, win], tuple(sizes[:n_sc]), tuple(sub_alpha), full_sizes

@@ -6,6 +6,7 @@ import torch
 
 from mspr_torch.match import Match
 from mspr_torch.matching import (
+    ScaleDistances,
     ScaleEmbeddings,
     SequenceMatcher,
     center_per_traverse,
@@ -294,3 +295,60 @@ def test_window_costs_with_speeds_normalised_equal_reference():
     torch.testing.assert_close(cost, best, rtol=1e-9, atol=1e-9)
     fin = torch.isfinite(best)
     assert torch.equal(choice[fin], pick[fin])
+
+
+def _random_scales(n_q=90, n_r=70, dim=5, heads=3, seed=11):
+    g = torch.Generator().manual_seed(seed)
+    return [ScaleEmbeddings(s, torch.randn(heads, n_q, dim, generator=g), torch.randn(heads, n_r, dim, generator=g))
+            for s in (4, 8, 16)]
+
+
+def test_distances_shown_through_frames_equal_resampled_embeddings():
+    # a speed hypothesis: rows repeated and skipped
+    frames = torch.tensor([0, 0, 1, 2, 4, 5, 5, 6] + list(range(8, 80)), dtype=torch.long)
+    matcher = SequenceMatcher()
+    for sc in _random_scales():
+        full = matcher.frame_distances(sc, sc.query)
+        via_frames = matcher(ScaleDistances(sc.size, full, frames))
+        resampled = matcher(ScaleEmbeddings(sc.size, sc.query[:, frames], sc.ref))
+        assert torch.equal(via_frames.ref_start, resampled.ref_start)
+        assert torch.allclose(via_frames.cost, resampled.cost, rtol=1e-5, atol=1e-5)
+        assert ScaleDistances(sc.size, full, frames).n_query == frames.numel()
+
+
+def test_window_best_equals_window_costs_and_its_argmin():
+    matcher = SequenceMatcher()
+    for sc in _random_scales():
+        starts = torch.arange(3, 40, dtype=torch.long)
+        for norm in (False, True):
+            cost, choice = matcher.window_costs(sc, starts, normalise_windows=norm)
+            cost2, best, arg, head = matcher.window_best(sc, starts, normalise_windows=norm)
+            want_best, want_arg = cost.min(dim=1)
+            assert torch.equal(cost, cost2) and torch.equal(best, want_best) and torch.equal(arg, want_arg)
+            assert torch.equal(head, choice.gather(1, arg[:, None]).squeeze(1))
+
+
+def test_window_best_takes_the_lowest_head_on_ties():
+    g = torch.Generator().manual_seed(3)
+    q, r = torch.randn(1, 30, 4, generator=g), torch.randn(1, 25, 4, generator=g)
+    sc = ScaleEmbeddings(5, q.expand(3, -1, -1).contiguous(), r.expand(3, -1, -1).contiguous())  # equal heads
+    _, _, _, head = SequenceMatcher().window_best(sc, torch.arange(0, 20, dtype=torch.long))
+    assert bool((head == 0).all())
+
+
+def test_scale_distances_frames_are_checked():
+    d = torch.rand(2, 10, 12)
+    with pytest.raises(ValueError, match="frames must index"):
+        ScaleDistances(3, d, torch.tensor([0, 10]))
+    with pytest.raises(ValueError, match="long tensor"):
+        ScaleDistances(3, d, torch.tensor([0.0, 1.0]))
+
+
+def test_copy_rows_writes_the_selected_rows_into_a_strided_buffer():
+    d = torch.rand(3, 20, 9)
+    frames = torch.tensor([0, 0, 2, 3, 3, 7, 19], dtype=torch.long)
+    buf = torch.zeros(3, 8, 12)
+    ScaleDistances(2, d, frames).copy_rows(1, 6, buf[:, :5, :9])
+    assert torch.equal(buf[:, :5, :9], d[:, frames[1:6]]) and bool((buf[:, :, 9:] == 0).all())
+    ScaleDistances(2, d).copy_rows(4, 9, buf[:, :5, :9])
+    assert torch.equal(buf[:, :5, :9], d[:, 4:9])

@@ -112,3 +112,15 @@ def test_alignment_profile_follows_a_smooth_speed_profile(traverses):
     answered = torch.isfinite(match.speed)
     lo, hi = np.quantile(match.speed[answered].numpy(), [0.05, 0.95])
     assert lo < 0.8 and hi > 1.25
+
+
+def test_shared_distances_give_the_answers_of_per_hypothesis_distances(traverses):
+    # one distance matrix per head for all hypotheses, or each hypothesis its own rows
+    pair, ref, qry = traverses
+    variant = speed_variant(pair, "constant", drop_distance=True, speed=4 / 3)
+    at = torch.as_tensor(variant_frames(N, "constant", speed=4 / 3))
+    shared, _, m_shared = run(variant, ref, qry[at], SpeedSearch(shared_distances_gb=2.0))
+    own, _, m_own = run(variant, ref, qry[at], SpeedSearch(shared_distances_gb=0))
+    assert torch.equal(m_shared.index, m_own.index)
+    assert torch.allclose(m_shared.cost, m_own.cost, rtol=1e-4, atol=1e-4)
+    assert shared.auc == pytest.approx(own.auc, abs=1e-6)
