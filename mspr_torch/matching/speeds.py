@@ -2,8 +2,10 @@
 
 Speed belongs to the vehicle, not to a scale. Under the hypothesis that the query
 advances ``v`` reference frames per query frame, the query is resampled to one step
-per reference frame (query frame ``round(k / v)`` at step k, so 0.75x repeats every
-third frame and 1.33x drops every fourth), and the fast equal-speed sums then apply
+per reference frame (step k shows the first query frame that reaches it, ``ceil(k / v)``,
+and each frame is answered at the last step it has reached, so no answer waits for a
+later frame; 0.75x repeats every third frame and 1.33x drops every fourth), and the
+fast equal-speed sums then apply
 unchanged at every scale. Every scale's windows that share an anchor are matched
 under the same hypothesis. Each query frame then keeps the hypothesis whose answer is
 the most confident, which also tracks a speed that changes along the route: a
@@ -196,23 +198,41 @@ def query_steps(n_query: int, speed: float) -> ResampledTraverse:
     """
     if not speed > 0:
         raise ValueError(f"speed must be > 0, got {speed!r}")
-    return resample_by_distance(np.arange(n_query, dtype=np.float64) * speed, 1.0)
+    return resample_by_distance(np.arange(n_query, dtype=np.float64) * speed, 1.0, causal=True)
 
 
-def steps_to_frames(match: Match, steps: ResampledTraverse, speed: float | torch.Tensor) -> Match:
+def steps_to_frames(
+    match: Match, steps: ResampledTraverse, speed: float | torch.Tensor, n_ref: int | None = None
+) -> Match:
     """A Match over the Q' speed steps -> over the Q query frames, with its speed.
 
-    Each query frame takes the answer of its nearest step; the reference side is not
-    resampled. The reported speed is ``speed`` (a constant, or (Q,) per query frame)
-    times the step match's own (1 for equal-speed matching).
+    Each query frame takes the answer of the last step it has reached (the window ending
+    there holds no later frame), moved on by the part of a step the frame lies past it,
+    rounded: a frame 0.6 steps past step k is answered one reference frame after step
+    k's answer. The reported speed is ``speed`` (a constant, or (Q,) per query frame)
+    times the step match's own (1 for equal-speed matching). ``n_ref``: R, the most an
+    answer is moved to is the last reference frame (None: not moved past the step's).
     """
     mapped = match_to_frames(Match(match.index, match.cost, match.ranked), steps, None)
     at = steps.step_of_frame.to(match.index.device)
     own = torch.ones_like(mapped.cost, dtype=torch.float64) if match.speed is None else match.speed[at]
     if isinstance(speed, torch.Tensor):
         speed = speed.to(own.device, own.dtype)
-    speed_t = torch.where(mapped.index >= 0, own * speed, torch.full_like(own, float("nan")))
-    return Match(mapped.index, mapped.cost, mapped.ranked, speed_t)
+    index, ranked = mapped.index, mapped.ranked
+    if steps.ahead is not None:
+        step = torch.floor(steps.ahead.to(index.device) + 0.5).long()  # 0 or 1 reference frames on
+        last = (n_ref - 1) if n_ref is not None else None
+
+        def moved(idx: torch.Tensor, by: torch.Tensor) -> torch.Tensor:
+            out = idx + by
+            out = out if last is None else out.clamp(max=last)
+            return torch.where(idx >= 0, out if last is not None else idx, idx)
+
+        index = moved(index, step)
+        if ranked is not None:
+            ranked = moved(ranked, step[:, None])
+    speed_t = torch.where(index >= 0, own * speed, torch.full_like(own, float("nan")))
+    return Match(index, mapped.cost, ranked, speed_t)
 
 
 def best_per_frame(matches: Sequence[Match], smoothing_frames: int = 1) -> tuple[Match, torch.Tensor]:
@@ -347,7 +367,7 @@ def query_steps_along(speed: torch.Tensor) -> ResampledTraverse:
     if v.ndim != 1 or not bool((v > 0).all()):
         raise ValueError("speed must be a (Q,) tensor of positive speeds")
     distance = torch.cat([v.new_zeros(1), v[:-1].cumsum(0)])
-    return resample_by_distance(distance.numpy(), 1.0)
+    return resample_by_distance(distance.numpy(), 1.0, causal=True)
 
 
 def interpolated_speed(matches: Sequence[Match], speeds: Sequence[float]) -> torch.Tensor:

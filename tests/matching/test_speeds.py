@@ -65,9 +65,10 @@ def test_active_and_fit_checks():
 
 def test_query_steps_repeat_and_drop_frames():
     # 4/3: the query skipped every 4th reference frame, so its frames are shown again
-    assert query_steps(7, 4 / 3).frames.tolist() == [0, 1, 2, 2, 3, 4, 5, 5, 6]
+    # (step k shows the first frame that reaches it: frame 3, at 4.0, is the first past 3)
+    assert query_steps(7, 4 / 3).frames.tolist() == [0, 1, 2, 3, 3, 4, 5, 6, 6]
     # 3/4: the query repeated every 3rd reference frame, so steps skip frames
-    assert query_steps(9, 0.75).frames.tolist() == [0, 1, 3, 4, 5, 7, 8]  # step k: frame k / 0.75
+    assert query_steps(9, 0.75).frames.tolist() == [0, 2, 3, 4, 6, 7, 8]  # step k: frame ceil(k / 0.75)
     assert query_steps(5, 1.0).frames.tolist() == [0, 1, 2, 3, 4]
     with pytest.raises(ValueError, match="speed"):
         query_steps(5, 0.0)
@@ -180,3 +181,29 @@ def test_interpolated_speed_finds_the_vertex_between_grid_points():
     assert 1.68 < float(got[4]) <= 2.0
     unanswered = [Match(torch.full((5,), -1), torch.full((5,), math.inf)) for _ in speeds]
     assert torch.isnan(interpolated_speed(unanswered, speeds)).all()
+
+
+def test_speed_resampling_never_shows_a_frame_before_it_is_seen():
+    # each frame is answered at a step whose window ends on a frame no later than it
+    g = torch.Generator().manual_seed(5)
+    profiles = [torch.full((300,), v) for v in SpeedSearch(count=17).speeds]
+    profiles.append(0.3 + 2.0 * torch.rand(300, generator=g, dtype=torch.float64))
+    for i, profile in enumerate(profiles):
+        steps = query_steps(300, float(profile[0])) if i < len(profiles) - 1 else query_steps_along(profile)
+        frames = torch.arange(300)
+        shown = steps.frames[steps.step_of_frame]  # the newest frame of each frame's window
+        assert bool((shown <= frames).all()), f"profile {i} looks ahead"
+        assert bool((steps.frames[1:] >= steps.frames[:-1]).all())
+
+
+def test_steps_to_frames_moves_answers_by_the_part_of_a_step_a_frame_is_past():
+    steps = query_steps(5, 0.75)  # frames at 0, 0.75, 1.5, 2.25, 3.0 reference frames
+    assert steps.step_of_frame.tolist() == [0, 0, 1, 2, 3]
+    assert torch.allclose(steps.ahead, torch.tensor([0.0, 0.75, 0.5, 0.25, 0.0], dtype=torch.float64))
+    m = Match(torch.tensor([10, 11, 12, 13]), torch.zeros(4, dtype=torch.float64), None, None)
+    out = steps_to_frames(m, steps, 0.75, n_ref=14)
+    # frame 1 lies 0.75 past step 0 and frame 2 0.5 past step 1: one reference frame on
+    assert out.index.tolist() == [10, 11, 12, 12, 13]
+    near_end = Match(torch.tensor([10, 11, 11, 11]), torch.zeros(4, dtype=torch.float64), None, None)
+    assert steps_to_frames(near_end, steps, 0.75, n_ref=12).index.tolist() == [10, 11, 11, 11, 11]  # R - 1
+    assert steps_to_frames(m, steps, 0.75).index.tolist() == [10, 10, 11, 12, 13]  # R unknown: not moved
