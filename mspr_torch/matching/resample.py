@@ -25,14 +25,11 @@ class ResampledTraverse:
             traverse's features/embeddings: ``emb[..., frames, :]``).
         step_of_frame: (N,) long, the distance step nearest to each original frame.
         step_m: the step in metres.
-        ahead: optional (N,) float64, how far each original frame lies past the step it
-            takes, in steps (0 <= ahead < 1 for a causal resampling; None otherwise).
     """
 
     frames: torch.Tensor
     step_of_frame: torch.Tensor
     step_m: float
-    ahead: torch.Tensor | None = None
 
 
 def resample_by_distance(
@@ -67,10 +64,9 @@ def resample_by_distance(
         tol = 1e-9 * step_m
         frames = torch.searchsorted(dist, grid - tol)  # first frame with dist >= grid; grid <= dist[-1]
         step_of_frame = (torch.searchsorted(grid, dist + tol, right=True) - 1).clamp(max=n_steps - 1)
-        ahead = ((dist - grid[step_of_frame]) / step_m).clamp(min=0.0)
-        return ResampledTraverse(frames=frames, step_of_frame=step_of_frame, step_m=float(step_m), ahead=ahead)
-    frames = _nearest(dist, grid)
-    step_of_frame = _nearest(grid, dist)
+    else:
+        frames = _nearest(dist, grid)
+        step_of_frame = _nearest(grid, dist)
     return ResampledTraverse(frames=frames, step_of_frame=step_of_frame, step_m=float(step_m))
 
 

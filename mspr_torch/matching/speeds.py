@@ -201,38 +201,21 @@ def query_steps(n_query: int, speed: float) -> ResampledTraverse:
     return resample_by_distance(np.arange(n_query, dtype=np.float64) * speed, 1.0, causal=True)
 
 
-def steps_to_frames(
-    match: Match, steps: ResampledTraverse, speed: float | torch.Tensor, n_ref: int | None = None
-) -> Match:
+def steps_to_frames(match: Match, steps: ResampledTraverse, speed: float | torch.Tensor) -> Match:
     """A Match over the Q' speed steps -> over the Q query frames, with its speed.
 
     Each query frame takes the answer of the last step it has reached (the window ending
-    there holds no later frame), moved on by the part of a step the frame lies past it,
-    rounded: a frame 0.6 steps past step k is answered one reference frame after step
-    k's answer. The reported speed is ``speed`` (a constant, or (Q,) per query frame)
-    times the step match's own (1 for equal-speed matching). ``n_ref``: R, the most an
-    answer is moved to is the last reference frame (None: not moved past the step's).
+    there holds no later frame); the reference side is not resampled. The reported speed
+    is ``speed`` (a constant, or (Q,) per query frame) times the step match's own (1 for
+    equal-speed matching).
     """
     mapped = match_to_frames(Match(match.index, match.cost, match.ranked), steps, None)
     at = steps.step_of_frame.to(match.index.device)
     own = torch.ones_like(mapped.cost, dtype=torch.float64) if match.speed is None else match.speed[at]
     if isinstance(speed, torch.Tensor):
         speed = speed.to(own.device, own.dtype)
-    index, ranked = mapped.index, mapped.ranked
-    if steps.ahead is not None:
-        step = torch.floor(steps.ahead.to(index.device) + 0.5).long()  # 0 or 1 reference frames on
-        last = (n_ref - 1) if n_ref is not None else None
-
-        def moved(idx: torch.Tensor, by: torch.Tensor) -> torch.Tensor:
-            out = idx + by
-            out = out if last is None else out.clamp(max=last)
-            return torch.where(idx >= 0, out if last is not None else idx, idx)
-
-        index = moved(index, step)
-        if ranked is not None:
-            ranked = moved(ranked, step[:, None])
-    speed_t = torch.where(index >= 0, own * speed, torch.full_like(own, float("nan")))
-    return Match(index, mapped.cost, ranked, speed_t)
+    speed_t = torch.where(mapped.index >= 0, own * speed, torch.full_like(own, float("nan")))
+    return Match(mapped.index, mapped.cost, mapped.ranked, speed_t)
 
 
 def best_per_frame(matches: Sequence[Match], smoothing_frames: int = 1) -> tuple[Match, torch.Tensor]:

@@ -126,7 +126,7 @@ class MethodInputs:
             steps = query_steps(base[0].n_query, v)
             scales = self._resampled_scales(base, shared, steps.frames.to(self.device))
             if scales:
-                yield SpeedHypothesis(v, scales, _composed(self.to_frames, steps, v, base[0].n_ref), steps)
+                yield SpeedHypothesis(v, scales, _composed(self.to_frames, steps, v), steps)
 
     def along(self, embeddings: str, speed: torch.Tensor) -> SpeedHypothesis:
         """The per-scale inputs with the query resampled along a (Q,) speed profile.
@@ -138,7 +138,7 @@ class MethodInputs:
         steps = query_steps_along(speed)
         base = self.scales(embeddings)
         scales = self._resampled_scales(base, self._shared_distances(embeddings), steps.frames.to(self.device))
-        return SpeedHypothesis(float("nan"), scales, _composed(self.to_frames, steps, speed, base[0].n_ref), steps)
+        return SpeedHypothesis(float("nan"), scales, _composed(self.to_frames, steps, speed), steps)
 
     def _resampled_scales(
         self, base: tuple[ScaleEmbeddings, ...], shared: tuple[torch.Tensor, ...] | None, at: torch.Tensor | None
@@ -211,11 +211,9 @@ class SpeedHypothesis:
         return per_frame if self.steps is None else per_frame[self.steps.frames.to(per_frame.device)]
 
 
-def _composed(
-    to_frames: Callable[[Match], Match], steps: ResampledTraverse, speed: float | torch.Tensor, n_ref: int
-):
+def _composed(to_frames: Callable[[Match], Match], steps: ResampledTraverse, speed: float | torch.Tensor):
     def mapped(match: Match) -> Match:
-        return to_frames(steps_to_frames(match, steps, speed, n_ref))
+        return to_frames(steps_to_frames(match, steps, speed))
 
     return mapped
 

@@ -194,16 +194,3 @@ def test_speed_resampling_never_shows_a_frame_before_it_is_seen():
         shown = steps.frames[steps.step_of_frame]  # the newest frame of each frame's window
         assert bool((shown <= frames).all()), f"profile {i} looks ahead"
         assert bool((steps.frames[1:] >= steps.frames[:-1]).all())
-
-
-def test_steps_to_frames_moves_answers_by_the_part_of_a_step_a_frame_is_past():
-    steps = query_steps(5, 0.75)  # frames at 0, 0.75, 1.5, 2.25, 3.0 reference frames
-    assert steps.step_of_frame.tolist() == [0, 0, 1, 2, 3]
-    assert torch.allclose(steps.ahead, torch.tensor([0.0, 0.75, 0.5, 0.25, 0.0], dtype=torch.float64))
-    m = Match(torch.tensor([10, 11, 12, 13]), torch.zeros(4, dtype=torch.float64), None, None)
-    out = steps_to_frames(m, steps, 0.75, n_ref=14)
-    # frame 1 lies 0.75 past step 0 and frame 2 0.5 past step 1: one reference frame on
-    assert out.index.tolist() == [10, 11, 12, 12, 13]
-    near_end = Match(torch.tensor([10, 11, 11, 11]), torch.zeros(4, dtype=torch.float64), None, None)
-    assert steps_to_frames(near_end, steps, 0.75, n_ref=12).index.tolist() == [10, 11, 11, 11, 11]  # R - 1
-    assert steps_to_frames(m, steps, 0.75).index.tolist() == [10, 10, 11, 12, 13]  # R unknown: not moved
