@@ -33,7 +33,7 @@ from collections.abc import Callable
 
 import torch
 
-from mspr_torch.matching import (  # noqa: E402
+from mspr_torch.matching import (
     ScaleDistances,
     ScaleEmbeddings,
     SequenceMatcher,

@@ -183,11 +183,10 @@ def path_slopes(back: np.ndarray, ends: np.ndarray, fit_frames: int, fit_degree:
     n_query = back.shape[0]
     weights = _end_slope_weights(fit_frames, fit_degree)
     speed = np.ones(n_query, dtype=np.float64)
+    path = np.empty(fit_frames, dtype=np.float64)  # reused: the first n entries are this frame's
     for t in range(n_query):
-        path = np.empty(fit_frames, dtype=np.float64)
-        p, f, n = int(ends[t]), t, 0
+        p, f, n = int(ends[t]), t, 1
         path[0] = p
-        n = 1
         while f > 0 and n < fit_frames:
             k = int(back[f, p])
             if k < 0:

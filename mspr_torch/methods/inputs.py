@@ -140,8 +140,9 @@ class MethodInputs:
         scales = self._resampled_scales(base, self._shared_distances(embeddings), steps.frames.to(self.device))
         return SpeedHypothesis(float("nan"), scales, _composed(self.to_frames, steps, speed), steps)
 
+    @staticmethod
     def _resampled_scales(
-        self, base: tuple[ScaleEmbeddings, ...], shared: tuple[torch.Tensor, ...] | None, at: torch.Tensor | None
+        base: tuple[ScaleEmbeddings, ...], shared: tuple[torch.Tensor, ...] | None, at: torch.Tensor | None
     ) -> tuple[ScaleEmbeddings | ScaleDistances, ...]:
         """Each scale that fits with its query shown at steps ``at`` (None: as it is)."""
         if shared is None:
@@ -195,14 +196,15 @@ class SpeedHypothesis:
 
     Attributes:
         speed: v, reference frames (or distance steps) per query frame (or step).
-        scales: per scale that fits, the ScaleEmbeddings with the query resampled under v.
+        scales: per scale that fits, its inputs with the query resampled under v
+            (ScaleEmbeddings, or ScaleDistances showing rows of the shared distances).
         to_frames: Match over the resampled query -> Match over the Q query frames,
             carrying the speed.
         steps: the query resampling (None at equal speed: the frames as they are).
     """
 
     speed: float
-    scales: tuple[ScaleEmbeddings, ...]
+    scales: tuple[ScaleEmbeddings | ScaleDistances, ...]
     to_frames: Callable[[Match], Match]
     steps: ResampledTraverse | None = None
 
