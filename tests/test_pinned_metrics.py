@@ -7,9 +7,15 @@ default) and of
 ``python benchmarks/bench_accuracy.py --quick`` (Corridor, pixels, 3 epochs). A
 change that is meant to leave results alone (a restructuring, a faster kernel with
 the same arithmetic) must keep them: on the machine they were recorded on, every
-value came out bit-identical across the restructurings since. Counts must match
-exactly; floats within 1e-9 relative, which allows only for another CPU's rounding
-in BLAS kernels, far below one flipped query (1/597 on the demo route).
+value came out bit-identical across the restructurings since. On another CPU (an AMD
+EPYC against the machine they were recorded on) the kernels round differently, and
+head training carries that into every later figure: AUC and AP moved by up to 2.2e-5,
+thresholds by 1.9e-4 relative, mean errors at 100 % precision by 4.2e-4 (an answer
+moving within its tolerance), with every count and recall the same. So counts and
+recalls must match exactly (floats within 1e-9 relative); AUC and AP within 2e-4,
+mean and median errors within 2e-3 (frames or metres), thresholds within 1e-3
+relative: all far below one flipped query (1/597 = 1.7e-3 of recall or AUC on the
+demo route, 1/111 on Corridor).
 
 A change that is meant to move results regenerates them with the two commands
 above and says why in its commit.
@@ -30,6 +36,21 @@ from mspr_torch.paths import PROJECT_ROOT, data_root
 
 PINNED = Path(__file__).parent / "pinned"
 REL_TOL = 1e-9
+#: Per metric (kind, tolerance) where another CPU's rounding shows (see above).
+TOLERANCES = {
+    "auc": ("abs", 2e-4), "ap": ("abs", 2e-4),
+    "mean_error_at_100p": ("abs", 2e-3), "median_error_at_100p": ("abs", 2e-3),
+    "threshold_at_100p": ("rel", 1e-3),
+}
+
+
+def _same(key: str, a: object, v: object) -> bool:
+    if not (isinstance(v, float) and isinstance(a, float)):
+        return a == v
+    kind, tol = TOLERANCES.get(key, ("rel", REL_TOL))
+    if kind == "abs":
+        return math.isclose(a, v, rel_tol=0.0, abs_tol=tol)
+    return math.isclose(a, v, rel_tol=tol, abs_tol=0.0)
 
 
 def _run(args: list[str], cwd: Path) -> None:
@@ -50,12 +71,7 @@ def _compare(got_path: Path, pinned_path: Path) -> None:
         assert set(actual) == set(expected), f"{method}: keys {sorted(actual)} != {sorted(expected)}"
         for key, v in expected.items():
             a = actual[key]
-            same = (
-                math.isclose(a, v, rel_tol=REL_TOL, abs_tol=0.0)
-                if isinstance(v, float) and isinstance(a, float)
-                else a == v
-            )
-            if not same:
+            if not _same(key, a, v):
                 diffs.append(f"{method}.{key}: pinned {v!r}, now {a!r}")
     assert not diffs, "pinned metrics changed:\n" + "\n".join(diffs)
 
