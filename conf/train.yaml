@@ -46,6 +46,11 @@ speed_search:
   refine_factors: [0.92, 0.96, 1.04, 1.08]   # relative speeds around the profile, with 1
   min_windows: 4      # auto: only when min_speed x query frames >= this x the longest window
   shared_distances_gb: 2.0  # hypotheses share each head's distance matrix when all fit (0: never)
+  # Multi-scale methods: hold the query still along the profile on frames that repeat the
+  # previous one (squared PCA distance <= this x the running median of moving frames'), where
+  # the reference keeps moving at the place reached. 0: off.
+  stationary_ratio: 0.02
+  stationary_window: 200   # moving frames of that running median
   # Multi-scale methods: the speed profile from a causal monotone alignment of the finest
   # scale's frames (alignment), or from each frame's best grid speed (grid, as above).
   profile: grid

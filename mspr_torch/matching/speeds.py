@@ -72,6 +72,12 @@ class SpeedSearch:
         shared_distances_gb: hypotheses share one distance matrix per head (computed
             once) when all scales' matrices fit in this many GiB; above it (or at 0) each
             hypothesis computes its own rows, in chunks.
+        stationary_ratio: with a profile, multi-scale methods hold the query still on
+            frames that repeat the previous one (squared feature distance at most this
+            times the running median of the moving frames',
+            :func:`~mspr_torch.matching.stationary.stationary_frames`) where the reference
+            keeps moving (:func:`~mspr_torch.matching.stationary.stops_to_hold`); 0: off.
+        stationary_window: moving frames of that running median.
     """
 
     def __init__(
@@ -88,6 +94,8 @@ class SpeedSearch:
         profile: str = "grid",
         alignment: AlignmentProfile | Mapping | None = None,
         shared_distances_gb: float = 2.0,
+        stationary_ratio: float = 0.02,
+        stationary_window: int = 200,
     ) -> None:
         if when not in WHEN:
             raise ValueError(f"speed_search.when must be one of {WHEN}, got {when!r}")
@@ -128,6 +136,11 @@ class SpeedSearch:
         if not (shared_distances_gb >= 0 and math.isfinite(shared_distances_gb)):
             raise ValueError(f"speed_search.shared_distances_gb must be >= 0, got {shared_distances_gb!r}")
         self.shared_distances_gb = float(shared_distances_gb)
+        if not (stationary_ratio >= 0 and math.isfinite(stationary_ratio)):
+            raise ValueError(f"speed_search.stationary_ratio must be >= 0, got {stationary_ratio!r}")
+        if not (isinstance(stationary_window, int) and stationary_window >= 1):
+            raise ValueError(f"speed_search.stationary_window must be an int >= 1, got {stationary_window!r}")
+        self.stationary_ratio, self.stationary_window = float(stationary_ratio), stationary_window
 
     @property
     def speeds(self) -> tuple[float, ...]:
@@ -305,7 +318,7 @@ def common_scale_counts(
     return count
 
 
-def speed_profile(speed: torch.Tensor, window: int) -> torch.Tensor:
+def speed_profile(speed: torch.Tensor, window: int, skip: torch.Tensor | None = None) -> torch.Tensor:
     """A smooth speed profile from per-frame speed estimates (e.g. each frame's best hypothesis).
 
     A causal running median (the lower middle value) over the last ``window`` frames
@@ -315,12 +328,22 @@ def speed_profile(speed: torch.Tensor, window: int) -> torch.Tensor:
     Args:
         speed: (Q,) float speeds, NaN where unknown.
         window: W >= 1 frames of the running median.
+        skip: optional (Q,) bool frames left out (e.g. where the vehicle stands still): the
+            window counts the other frames only, and a skipped frame takes the previous value.
 
     Returns:
         (Q,) float64 positive speeds.
     """
     if not (isinstance(window, int) and window >= 1):
         raise ValueError(f"window must be an int >= 1, got {window!r}")
+    if skip is not None:
+        keep = ~skip.cpu()
+        if keep.shape != speed.shape:
+            raise ValueError(f"skip must have the shape of speed {tuple(speed.shape)}, got {tuple(keep.shape)}")
+        if not bool(keep.any()):
+            return torch.ones(speed.numel(), dtype=torch.float64)
+        kept = speed_profile(speed.cpu()[keep], window)
+        return kept[(keep.long().cumsum(0) - 1).clamp(min=0)]
     log_v = torch.log(speed.double().cpu())
     n = log_v.numel()
     out = torch.full((n,), float("nan"), dtype=torch.float64)
@@ -336,20 +359,30 @@ def speed_profile(speed: torch.Tensor, window: int) -> torch.Tensor:
     return torch.exp(out)
 
 
-def query_steps_along(speed: torch.Tensor) -> ResampledTraverse:
+def query_steps_along(speed: torch.Tensor, hold: torch.Tensor | None = None) -> ResampledTraverse:
     """The query resampled to one step per reference frame along a varying speed profile.
 
     Args:
         speed: (Q,) positive speeds, reference frames per query frame at each frame.
+        hold: optional (Q,) bool, frames where the vehicle stands still
+            (:func:`~mspr_torch.matching.stationary.stops_to_hold`): each takes the
+            previous frame's position, so it is answered at the same step.
 
     Returns:
         ResampledTraverse of the query: the pseudo-distance of frame f is the sum of the
-        speeds of frames 0 .. f - 1, resampled every reference frame.
+        speeds of frames 0 .. f - 1 (the moves into held frames left out), resampled
+        every reference frame.
     """
     v = speed.double().cpu()
     if v.ndim != 1 or not bool((v > 0).all()):
         raise ValueError("speed must be a (Q,) tensor of positive speeds")
-    distance = torch.cat([v.new_zeros(1), v[:-1].cumsum(0)])
+    moves = v[:-1]
+    if hold is not None:
+        held = hold.cpu()
+        if held.shape != v.shape or held.dtype != torch.bool:
+            raise ValueError(f"hold must be a ({v.numel()},) bool tensor, got {held.dtype} {tuple(held.shape)}")
+        moves = torch.where(held[1:], 0.0, moves)
+    distance = torch.cat([v.new_zeros(1), moves.cumsum(0)])
     return resample_by_distance(distance.numpy(), 1.0, causal=True)
 
 

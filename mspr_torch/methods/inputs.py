@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import torch
@@ -34,6 +34,7 @@ from mspr_torch.matching import (
     resample_by_distance,
     steps_to_frames,
 )
+from mspr_torch.matching.stationary import stationary_frames, stops_to_hold
 
 log = logging.getLogger(__name__)
 
@@ -57,6 +58,9 @@ class MethodInputs:
         reference_views: (V, R, P) the reference frames under other conditions (augmented
             renderings), centred like the reference: data for choices made on the
             reference alone (e.g. a window length), never the query's. None: none.
+        stationary: (query (Q,), reference (R,)) bool, the frames that repeat the previous
+            one (:mod:`mspr_torch.matching.stationary`), when speed search looks for stops;
+            None otherwise.
     """
 
     pair: RoutePair
@@ -70,6 +74,7 @@ class MethodInputs:
     device: torch.device
     speed: SpeedSearch | None = None
     reference_views: torch.Tensor | None = None
+    stationary: tuple[torch.Tensor, torch.Tensor] | None = None
     _shared: dict = field(default_factory=dict, repr=False)
 
     @property
@@ -108,18 +113,24 @@ class MethodInputs:
         """Whether sequence methods try more than one speed."""
         return self.speeds != (1.0,)
 
-    def hypotheses(self, embeddings: str) -> Iterator[SpeedHypothesis]:
+    def hypotheses(self, embeddings: str, hold: torch.Tensor | None = None) -> Iterator[SpeedHypothesis]:
         """Each speed hypothesis's per-scale inputs and the map of its answers to frames.
 
         Equal speed (1.0) is the inputs as they are; other speeds resample the query
         side of every scale alike; scales longer than the resampled query are left
         out (verification still counts them as part of the hierarchy, see
         :meth:`~mspr_torch.verification.CoarseToFine.forward`), and hypotheses too short
-        for the smallest window are left out.
+        for the smallest window are left out. With ``hold`` ((Q,) bool, :meth:`stops_to_hold`)
+        every hypothesis holds the query still on those frames.
         """
         base = self.scales(embeddings)
         shared = self._shared_distances(embeddings)
         for v in self.speeds:
+            if hold is not None:
+                held = self.along(embeddings, torch.full((base[0].n_query,), v, dtype=torch.float64), hold)
+                if held.scales:
+                    yield replace(held, speed=v)
+                continue
             if v == 1.0:
                 yield SpeedHypothesis(1.0, self._resampled_scales(base, shared, None), self.to_frames)
                 continue
@@ -128,17 +139,27 @@ class MethodInputs:
             if scales:
                 yield SpeedHypothesis(v, scales, _composed(self.to_frames, steps, v), steps)
 
-    def along(self, embeddings: str, speed: torch.Tensor) -> SpeedHypothesis:
+    def along(self, embeddings: str, speed: torch.Tensor, hold: torch.Tensor | None = None) -> SpeedHypothesis:
         """The per-scale inputs with the query resampled along a (Q,) speed profile.
 
-        Only for frames matched as they are (no distance resampling).
+        Only for frames matched as they are (no distance resampling). ``hold``: (Q,) bool
+        frames where the query stands still (:meth:`stops_to_hold`); they report speed 0.
         """
         if self.resampled is not None:
             raise ValueError("a speed profile applies to frames matched as they are, not to distance steps")
-        steps = query_steps_along(speed)
+        steps = query_steps_along(speed, hold)
+        if hold is not None:
+            speed = torch.where(hold.cpu(), 0.0, speed.double().cpu())
         base = self.scales(embeddings)
         scales = self._resampled_scales(base, self._shared_distances(embeddings), steps.frames.to(self.device))
         return SpeedHypothesis(float("nan"), scales, _composed(self.to_frames, steps, speed), steps)
+
+    def stops_to_hold(self, answers: torch.Tensor) -> torch.Tensor | None:
+        """(Q,) bool, the query's stops to hold, given (Q,) answers so far; None: none to hold."""
+        if self.stationary is None or self.resampled is not None:
+            return None
+        hold = stops_to_hold(self.stationary[0], self.stationary[1], answers)
+        return hold if bool(hold.any()) else None
 
     @staticmethod
     def _resampled_scales(
@@ -266,6 +287,7 @@ def build_inputs(
     # Checked before centring: a traverse's mean would spread one NaN frame to all of them.
     for role, route, feats in (("reference", pair.reference, reference), ("query", pair.query, query)):
         _check_traverse_features(role, route.name, len(route), feats)
+    raw_query, raw_reference = query, reference  # stops are found on the features as extracted
     reference, query = reference.to(device), query.to(device)
     bank = bank.to(device).eval()
     query, reference = centre_pair(query, reference, centring, centring_warmup_frames)
@@ -315,8 +337,14 @@ def build_inputs(
                             "those hypotheses use the scales that fit", [round(v, 2) for v in short], max(fits))
             log.info("speed hypotheses %s (reference frames per query frame)",
                      ", ".join(f"{v:.2f}" for v in speed_search.speeds))
+    stationary = None
+    if active is not None and resampled is None and active.stationary_ratio > 0:
+        stationary = (stationary_frames(raw_query, active.stationary_ratio, active.stationary_window),
+                      stationary_frames(raw_reference, active.stationary_ratio, active.stationary_window))
+        log.info("stops: %d query and %d reference frames repeat the previous one",
+                 int(stationary[0].sum()), int(stationary[1].sum()))
     return MethodInputs(pair, query, reference, bank, matcher, learned, euclidean, resampled, device, active,
-                        reference_views)
+                        reference_views, stationary)
 
 
 def _check_traverse_features(role: str, name: str, n_frames: int, feats: torch.Tensor) -> None:

@@ -74,10 +74,18 @@ class MultiScale(Method):
             runs, match, winner = self._best_of(verifier, list(inputs.hypotheses(self.embeddings)), inputs, sizes)
             n_runs = len(runs)
             if inputs.speed_search and inputs.speed_profile_frames:
+                # where the query stands still alone (placed by the grid's answers): the grid again,
+                # those stops held (letting the unheld answers compete brings back their confident
+                # false matches after the stop)
+                hold = inputs.stops_to_hold(match.index)
+                if hold is not None:
+                    hyps = list(inputs.hypotheses(self.embeddings, hold))
+                    runs, match, winner = self._best_of(verifier, hyps, inputs, sizes)
+                    n_runs += len(runs)
                 # again along the speed profile the grid found, and around it
                 estimate = interpolated_speed([h.to_frames(ms.match) for h, ms in runs], [h.speed for h, _ in runs])
-                profile = speed_profile(estimate, inputs.speed_profile_frames)
-                candidates += [inputs.along(self.embeddings, profile * f) for f in inputs.refine_factors]
+                profile = speed_profile(estimate, inputs.speed_profile_frames, skip=hold)
+                candidates += [inputs.along(self.embeddings, profile * f, hold) for f in inputs.refine_factors]
         if source in ("alignment", "both"):
             # one visual odometer for all scales: the finest scale's frames aligned monotonically
             fine = base[0]

@@ -40,6 +40,8 @@ def test_grid_is_geometric_with_equal_speed_first():
     ({"count": 3, "min_speed": 1.0, "max_speed": 1.0}, "min_speed < max_speed"),
     ({"when": "sometimes"}, "when"), ({"smoothing_frames": 0}, "smoothing_frames"),
     ({"min_speed": math.inf}, "positive"),
+    ({"stationary_ratio": -0.1}, "stationary_ratio"), ({"stationary_ratio": math.nan}, "stationary_ratio"),
+    ({"stationary_window": 0}, "stationary_window"),
 ])
 def test_bad_settings_name_the_value(kwargs, match):
     with pytest.raises(ValueError, match=match):
@@ -165,6 +167,35 @@ def test_query_steps_along_a_constant_profile_equals_the_constant_hypothesis():
     assert frames[:5] == [0, 1, 2, 3, 4] and frames[-1] == 13 and len(frames) == 12
     with pytest.raises(ValueError, match="positive"):
         query_steps_along(torch.tensor([1.0, 0.0]))
+
+
+def test_speed_profile_leaves_skipped_frames_out():
+    speed = torch.tensor([1.0, 1.0, 1.0, 9.0, 9.0, 9.0, 2.0, 2.0], dtype=torch.float64)
+    skip = torch.tensor([False, False, False, True, True, True, False, False])
+    out = speed_profile(speed, 3, skip=skip)
+    # the same as the profile of the kept frames, each skipped frame taking the previous value
+    kept = speed_profile(speed[~skip], 3)
+    assert out.tolist() == pytest.approx([*kept[:3].tolist(), kept[2].item(), kept[2].item(), kept[2].item(),
+                                          *kept[3:].tolist()])
+    assert float(out.max()) < 9.0  # the skipped frames' estimates never enter the medians
+    assert speed_profile(speed, 3, skip=torch.ones(8, dtype=torch.bool)).tolist() == [1.0] * 8
+    with pytest.raises(ValueError, match="skip"):
+        speed_profile(speed, 3, skip=skip[:4])
+
+
+def test_query_steps_along_holds_still_on_held_frames():
+    speed = torch.full((12,), 1.0, dtype=torch.float64)
+    hold = torch.zeros(12, dtype=torch.bool)
+    hold[5:8] = True  # frames 5, 6, 7 stand where frame 4 stood
+    steps = query_steps_along(speed, hold)
+    assert steps.step_of_frame.tolist() == [0, 1, 2, 3, 4, 4, 4, 4, 5, 6, 7, 8]
+    assert steps.frames.tolist() == [0, 1, 2, 3, 4, 8, 9, 10, 11]
+    # at another speed, the held frames still add nothing
+    slow = query_steps_along(speed * 0.5, hold)
+    assert slow.step_of_frame[4:8].unique().numel() == 1
+    assert query_steps_along(speed, torch.zeros(12, dtype=torch.bool)).frames.tolist() == list(range(12))
+    with pytest.raises(ValueError, match="hold"):
+        query_steps_along(speed, hold[:5])
 
 
 def test_interpolated_speed_finds_the_vertex_between_grid_points():

@@ -4,9 +4,10 @@ A frame-aligned pair of feature traverses (a smooth random walk: neighbouring fr
 look alike, as on a real route, plus per-frame noise) is turned into speed variants by
 dropping or repeating query frames (mspr_torch.data.variants), with the ground truth
 carried along. Floors measured on this seed (AUC of multi_scale, speed search off ->
-on): equal speed 0.994 -> 0.994, 0.75x 0.744 -> 0.996, 1.33x 0.518 -> 0.887, 1.5x
-0.161 -> 0.895, a 20-frame stop 0.972 -> 0.971. The asserts leave about 0.04 below
-those figures for other BLAS roundings; the equal-speed cost must stay within 0.01.
+on): equal speed 0.994 -> 0.994, 0.75x 0.744 -> 0.993, 1.33x 0.518 -> 0.885, 1.5x
+0.161 -> 0.912, a 20-frame stop 0.972 -> 0.993 (held, the default). The asserts leave
+about 0.04 below those figures for other BLAS roundings; the equal-speed cost must stay
+within 0.01.
 """
 
 from __future__ import annotations
@@ -124,3 +125,35 @@ def test_shared_distances_give_the_answers_of_per_hypothesis_distances(traverses
     assert torch.equal(m_shared.index, m_own.index)
     assert torch.allclose(m_shared.cost, m_own.cost, rtol=1e-4, atol=1e-4)
     assert shared.auc == pytest.approx(own.auc, abs=1e-6)
+
+
+def test_a_stop_of_the_query_alone_is_held(traverses):
+    """A 60-frame stop in the query only (a still camera's noise on the repeats), and one at
+    the same place in both traverses.
+
+    Measured on this seed (AUC / R@100P): query stop, not held 0.927 / 0.709, held 0.994 /
+    0.994. The shared stop is not held (the reference stands still there too), so its answers
+    stay those of frame-by-frame matching (0.989 / 0.737: inside a shared stop every frame
+    looks alike, and the ground truth pairs them frame for frame).
+    """
+    pair, ref, qry = traverses
+    search = SpeedSearch(profile_frames=48, count=17, stationary_ratio=0.0)
+    held = SpeedSearch(profile_frames=48, count=17)  # the default holds stops
+    params = {"stop_frames": 60, "at_frame": 450}
+    variant = speed_variant(pair, "stop", drop_distance=True, **params)
+    at = torch.as_tensor(variant_frames(N, "stop", **params))
+    noisy = qry[at] + 1e-3 * torch.randn(at.numel(), DIM, generator=torch.Generator().manual_seed(1))
+    kept, _, _ = run(variant, ref, noisy, search)
+    held_still, _, match = run(variant, ref, noisy, held)
+    assert held_still.auc >= 0.98 and held_still.auc >= kept.auc + 0.03
+    assert held_still.recall_at_100p >= 0.95 and held_still.recall_at_100p >= kept.recall_at_100p + 0.2
+    stop = slice(451, 511)  # the repeats of frame 450: answered where the vehicle stands
+    assert (match.index[stop] - 450).abs().max() <= 2
+    assert bool((match.speed[452:511] == 0).all())  # held from the second repeat on, at speed 0
+    # both traverses stand still at the same place for 30 frames, frame for frame: not held
+    shared = torch.as_tensor(variant_frames(N, "stop", stop_frames=30, at_frame=450))[:N]
+    still_ref = ref[shared] + 1e-3 * torch.randn(N, DIM, generator=torch.Generator().manual_seed(2))
+    still_qry = qry[shared] + 1e-3 * torch.randn(N, DIM, generator=torch.Generator().manual_seed(3))
+    _, _, off = run(pair, still_ref, still_qry, search)
+    _, _, on = run(pair, still_ref, still_qry, held)
+    assert torch.equal(on.index, off.index) and torch.equal(on.cost, off.cost)
