@@ -62,15 +62,9 @@ def stationary_frames(features: torch.Tensor, ratio: float, window: int = 200) -
 
 def stop_starts(stationary: torch.Tensor) -> list[tuple[int, int]]:
     """(N,) bool -> the stops as (first stationary frame, frames) pairs, in order."""
-    flags = stationary.tolist()
-    runs, start = [], None
-    for i, still in enumerate(flags + [False]):
-        if still and start is None:
-            start = i
-        elif not still and start is not None:
-            runs.append((start, i - start))
-            start = None
-    return runs
+    values, counts = torch.unique_consecutive(stationary.cpu(), return_counts=True)
+    starts = counts.cumsum(0) - counts
+    return [(int(s), int(n)) for s, n in zip(starts[values], counts[values])]
 
 
 def stops_to_hold(
@@ -113,10 +107,12 @@ def stops_to_hold(
     # near[r]: a stationary reference frame within margin of r
     near = torch.nn.functional.max_pool1d(ref.float()[None, None], 2 * margin + 1, 1, margin)[0, 0] > 0
     at = answers.cpu()
-    for start, length in stop_starts(query_stationary.cpu()):
+    for start, length in stop_starts(query_stationary):
+        if length < 2:
+            continue
         places = at[max(0, start - lookback) : start]
         places = places[places >= 0]
-        if length < 2 or places.numel() == 0 or bool(near[places].any()):
+        if places.numel() == 0 or bool(near[places].any()):
             continue
         hold[start + 1 : start + length] = True
     return hold

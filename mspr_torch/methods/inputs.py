@@ -156,7 +156,7 @@ class MethodInputs:
 
     def stops_to_hold(self, answers: torch.Tensor) -> torch.Tensor | None:
         """(Q,) bool, the query's stops to hold, given (Q,) answers so far; None: none to hold."""
-        if self.stationary is None or self.resampled is not None:
+        if self.stationary is None:  # also on distance steps: build_inputs finds no stops there
             return None
         hold = stops_to_hold(self.stationary[0], self.stationary[1], answers)
         return hold if bool(hold.any()) else None
