@@ -51,6 +51,10 @@ speed_search:
   # the reference keeps moving at the place reached. 0: off.
   stationary_ratio: 0.02
   stationary_window: 200   # moving frames of that running median
+  # Multi-scale methods: each frame's best grid answer competes with the answers along the
+  # profile (the most confident stays). Pays on nordland_dev, hurts on densely similar
+  # frames (README "Speed"); false: the profile's answers alone.
+  keep_grid: false
   # Multi-scale methods: the speed profile from a causal monotone alignment of the finest
   # scale's frames (alignment), or from each frame's best grid speed (grid, as above).
   profile: grid

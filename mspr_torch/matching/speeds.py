@@ -78,6 +78,12 @@ class SpeedSearch:
             :func:`~mspr_torch.matching.stationary.stationary_frames`) where the reference
             keeps moving (:func:`~mspr_torch.matching.stationary.stops_to_hold`); 0: off.
         stationary_window: moving frames of that running median.
+        keep_grid: with a profile, multi-scale methods let each frame's best grid answer
+            compete with the answers along the profile, frame by frame (the most confident
+            stays): where the profile has wandered off (a look-alike stretch), the grid
+            still holds the constant speed that fits. Off by default: it pays on
+            nordland_dev but lets in the grid's confident near misses where windows under
+            a wrong speed still fit (the synthetic walk of the tests; ``docs/design.md``).
     """
 
     def __init__(
@@ -96,6 +102,7 @@ class SpeedSearch:
         shared_distances_gb: float = 2.0,
         stationary_ratio: float = 0.02,
         stationary_window: int = 200,
+        keep_grid: bool = False,
     ) -> None:
         if when not in WHEN:
             raise ValueError(f"speed_search.when must be one of {WHEN}, got {when!r}")
@@ -141,6 +148,9 @@ class SpeedSearch:
         if not (isinstance(stationary_window, int) and stationary_window >= 1):
             raise ValueError(f"speed_search.stationary_window must be an int >= 1, got {stationary_window!r}")
         self.stationary_ratio, self.stationary_window = float(stationary_ratio), stationary_window
+        if not isinstance(keep_grid, bool):
+            raise ValueError(f"speed_search.keep_grid must be true or false, got {keep_grid!r}")
+        self.keep_grid = keep_grid
 
     @property
     def speeds(self) -> tuple[float, ...]:

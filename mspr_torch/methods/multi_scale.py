@@ -70,6 +70,7 @@ class MultiScale(Method):
         source = inputs.speed.profile if inputs.speed_search and inputs.resampled is None else "grid"
         candidates: list = []
         n_runs = 0
+        grid = None
         if source in ("grid", "both"):
             runs, match, winner = self._best_of(verifier, list(inputs.hypotheses(self.embeddings)), inputs, sizes)
             n_runs = len(runs)
@@ -86,6 +87,8 @@ class MultiScale(Method):
                 estimate = interpolated_speed([h.to_frames(ms.match) for h, ms in runs], [h.speed for h, _ in runs])
                 profile = speed_profile(estimate, inputs.speed_profile_frames, skip=hold)
                 candidates += [inputs.along(self.embeddings, profile * f, hold) for f in inputs.refine_factors]
+                if inputs.speed.keep_grid:
+                    grid = (runs, match, winner)
         if source in ("alignment", "both"):
             # one visual odometer for all scales: the finest scale's frames aligned monotonically
             fine = base[0]
@@ -94,6 +97,11 @@ class MultiScale(Method):
         if candidates:
             runs, match, winner = self._best_of(verifier, candidates, inputs, sizes)
             n_runs += len(runs)
+            if grid is not None:  # the grid's own answers compete with the profile's
+                grid_runs, grid_match, grid_winner = grid
+                match, pick = best_per_frame([match, grid_match])
+                winner = torch.where(pick == 0, winner, grid_winner + len(runs))
+                runs = runs + grid_runs
         extra = {"mode": runs[0][1].mode}
         if inputs.speed_search:
             extra["speed_hypotheses"] = n_runs

@@ -157,3 +157,28 @@ def test_a_stop_of_the_query_alone_is_held(traverses):
     _, _, off = run(pair, still_ref, still_qry, search)
     _, _, on = run(pair, still_ref, still_qry, held)
     assert torch.equal(on.index, off.index) and torch.equal(on.cost, off.cost)
+
+
+def test_grid_answers_compete_with_the_profile(traverses):
+    """keep_grid: each frame keeps the more confident of its best grid answer and the profile's.
+
+    Measured on this seed (R@100P / AUC; grid alone, profile (the default), keep_grid):
+    equal speed 0.417 / 0.972, 0.993 / 0.993, 0.438 / 0.978; 1.33x 0.116 / 0.801,
+    0.039 / 0.885, 0.050 / 0.814. On this walk the grid's slow hypotheses give confident
+    near misses (speed 0.55 at equal speed, 9 frames short), which is why it is off by default.
+    """
+    pair, ref, qry = traverses
+    variant = speed_variant(pair, "constant", drop_distance=True, speed=4 / 3)
+    qv = qry[torch.as_tensor(variant_frames(N, "constant", speed=4 / 3))]
+    _, _, grid = run(variant, ref, qv, SpeedSearch(profile_frames=0))
+    _, _, profile = run(variant, ref, qv, SpeedSearch())
+    both_metrics, _, both = run(variant, ref, qv, SpeedSearch(keep_grid=True))
+    from_grid = grid.cost < profile.cost  # ties go to the profile
+    assert bool(from_grid.any()) and bool((~from_grid).any())
+    assert torch.equal(both.index, torch.where(from_grid, grid.index, profile.index))
+    assert torch.equal(both.cost, torch.minimum(grid.cost, profile.cost))
+    expected_speed = torch.where(from_grid, grid.speed, profile.speed)
+    assert torch.equal(both.speed.nan_to_num(-1.0), expected_speed.nan_to_num(-1.0))
+    assert both_metrics.auc >= 0.78
+    with pytest.raises(ValueError, match="keep_grid"):
+        SpeedSearch(keep_grid="yes")
