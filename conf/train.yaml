@@ -42,7 +42,7 @@ speed_search:
   count: 17           # geometric grid (ratio 2^(1/8) here); 1.0 is always included
   when: auto          # auto: only when frames are matched as they are (no distance) | always | never
   smoothing_frames: 1 # causal mean of costs over this many frames picks each frame's speed
-  profile_frames: 48  # refine: the grid's speeds -> a running-median profile; match along it (0: off)
+  profile_frames: 144 # refine: the grid's speeds -> a running-median profile over this many frames; match along it (0: off)
   refine_factors: [0.92, 0.96, 1.04, 1.08]   # relative speeds around the profile, with 1
   min_windows: 4      # auto: only when min_speed x query frames >= this x the longest window
   shared_distances_gb: 2.0  # hypotheses share each head's distance matrix when all fit (0: never)

@@ -5,12 +5,14 @@ training, so the test measures speed search and stops alone), the default speed 
 the query without positions, re-driven by ``mspr_torch.data.variants``. ``multi_scale``
 and the single scales run through the pipeline as a user's ``eval.py`` would.
 
-Measured (R@100P / AUC of ``multi_scale``): equal speed 0.797 / 0.866; a 20-frame stop at
-frame 850 with stops held (the default) 0.800 / 0.868, left as they are
-(``speed_search.stationary_ratio=0``) 0.248 / 0.824; at 1.33x 0.776 / 0.847. The best
-single window with the same search: 0.266 / 0.784 on the stop, 0.150 / 0.813 at 1.33x.
-The floors leave about 0.03 for other BLAS roundings; the stop must stay within 0.02 of
-equal speed (its frames are the equal-speed query's plus 20 repeats).
+Measured (R@100P / AUC of ``multi_scale``, the default 144-frame speed profile): equal
+speed 0.778 / 0.847; a 20-frame stop at frame 850 with stops held (the default) 0.782 /
+0.850, left as they are (``speed_search.stationary_ratio=0``) 0.220 / 0.805; at 1.33x
+0.649 / 0.815. The best single window with the same search: 0.266 / 0.784 on the stop,
+0.150 / 0.813 at 1.33x. (With the earlier 48-frame profile: equal 0.797 / 0.866, held
+0.800 / 0.868, 1.33x 0.776 / 0.847: on this Euclidean sub-route the longer profile is
+worse.) The floors leave about 0.03 for other BLAS roundings; the stop must stay within
+0.02 of equal speed (its frames are the equal-speed query's plus 20 repeats).
 """
 
 from __future__ import annotations
@@ -72,7 +74,7 @@ def test_nordland_stop_and_constant_speed(checkpoint, tmp_path):
     kept = _evaluate(checkpoint, tmp_path, "kept", stop, "speed_search.stationary_ratio=0")
     fast = _evaluate(checkpoint, tmp_path, "fast", {"kind": "constant", "speed": 4 / 3})
     ms_equal, ms_held, ms_kept = equal["multi_scale"], held["multi_scale"], kept["multi_scale"]
-    assert ms_equal[0] >= 0.77 and ms_equal[1] >= 0.84
+    assert ms_equal[0] >= 0.75 and ms_equal[1] >= 0.82
     # the stop is held: as good as equal speed, far above leaving it as it is
     assert ms_held[0] >= ms_equal[0] - 0.02 and ms_held[1] >= ms_equal[1] - 0.02
     assert ms_held[0] >= ms_kept[0] + 0.4
@@ -80,4 +82,4 @@ def test_nordland_stop_and_constant_speed(checkpoint, tmp_path):
     for figures in (held, fast):
         best = figures["single_scale_best"]
         assert figures["multi_scale"][0] >= best[0] and figures["multi_scale"][1] >= best[1]
-    assert fast["multi_scale"][0] >= 0.74 and fast["multi_scale"][1] >= 0.82
+    assert fast["multi_scale"][0] >= 0.62 and fast["multi_scale"][1] >= 0.79

@@ -94,7 +94,7 @@ class SpeedSearch:
         count: int = 17,
         when: str = "auto",
         smoothing_frames: int = 1,
-        profile_frames: int = 48,
+        profile_frames: int = 144,
         refine_factors: Sequence[float] = (0.92, 0.96, 1.04, 1.08),
         min_windows: float = 4.0,
         profile: str = "grid",

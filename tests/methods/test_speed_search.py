@@ -4,8 +4,9 @@ A frame-aligned pair of feature traverses (a smooth random walk: neighbouring fr
 look alike, as on a real route, plus per-frame noise) is turned into speed variants by
 dropping or repeating query frames (mspr_torch.data.variants), with the ground truth
 carried along. Floors measured on this seed (AUC of multi_scale, speed search off ->
-on): equal speed 0.994 -> 0.994, 0.75x 0.744 -> 0.993, 1.33x 0.518 -> 0.885, 1.5x
-0.161 -> 0.912, a 20-frame stop 0.972 -> 0.993 (held, the default). The asserts leave
+on, the default 144-frame profile): equal speed 0.994 -> 0.994, 0.75x 0.744 -> 0.993,
+1.33x 0.518 -> 0.917, 1.5x 0.161 -> 0.992, a 20-frame stop 0.972 -> 0.993 (held, the
+default); with a 48-frame profile 1.33x gave 0.885 and 1.5x 0.912. The asserts leave
 about 0.04 below those figures for other BLAS roundings; the equal-speed cost must stay
 within 0.01.
 """
@@ -63,7 +64,7 @@ def test_speed_variants(traverses, kind, params, floor):
     variant = speed_variant(pair, kind, drop_distance=True, **params)
     at = torch.as_tensor(variant_frames(N, kind, **params))
     off, _, _ = run(variant, ref, qry[at], SpeedSearch(when="never"))
-    on, _, match = run(variant, ref, qry[at], SpeedSearch(profile_frames=48, count=17))
+    on, _, match = run(variant, ref, qry[at], SpeedSearch())
     assert on.auc >= floor and on.auc >= off.auc - 0.01
     if kind == "constant":
         assert on.auc >= off.auc + 0.1  # the equal-speed matcher misses these
@@ -73,7 +74,7 @@ def test_speed_variants(traverses, kind, params, floor):
 
 def test_equal_speed_cost_is_small(traverses):
     pair, ref, qry = traverses
-    on, _, match = run(pair, ref, qry, SpeedSearch(profile_frames=48, count=17))
+    on, _, match = run(pair, ref, qry, SpeedSearch())
     off, _, _ = run(pair, ref, qry, SpeedSearch(when="never"))
     assert on.auc >= off.auc - 0.01 and on.recall_at_100p >= off.recall_at_100p - 0.01
     assert float(match.speed[torch.isfinite(match.speed)].median()) == pytest.approx(1.0, abs=0.01)
@@ -163,8 +164,8 @@ def test_grid_answers_compete_with_the_profile(traverses):
     """keep_grid: each frame keeps the more confident of its best grid answer and the profile's.
 
     Measured on this seed (R@100P / AUC; grid alone, profile (the default), keep_grid):
-    equal speed 0.417 / 0.972, 0.993 / 0.993, 0.438 / 0.978; 1.33x 0.116 / 0.801,
-    0.039 / 0.885, 0.050 / 0.814. On this walk the grid's slow hypotheses give confident
+    equal speed 0.417 / 0.972, 0.993 / 0.993, 0.438 / 0.977; 1.33x 0.116 / 0.801,
+    0.036 / 0.917, 0.049 / 0.813. On this walk the grid's slow hypotheses give confident
     near misses (speed 0.55 at equal speed, 9 frames short), which is why it is off by default.
     """
     pair, ref, qry = traverses
