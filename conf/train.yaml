@@ -52,8 +52,8 @@ speed_search:
   stationary_ratio: 0.02
   stationary_window: 200   # moving frames of that running median
   # Multi-scale methods: each frame's best grid answer competes with the answers along the
-  # profile (the most confident stays). Pays on nordland_dev, hurts on densely similar
-  # frames (README "Speed"); false: the profile's answers alone.
+  # profile (the most confident stays). Paid on nordland_dev with a 48-frame profile, not
+  # with 144; hurts on the tests' synthetic walk (README "Speed"); false: the profile's alone.
   keep_grid: false
   # Multi-scale methods: the speed profile from a causal monotone alignment of the finest
   # scale's frames (alignment), or from each frame's best grid speed (grid, as above).
