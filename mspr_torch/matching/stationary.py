@@ -19,6 +19,7 @@ reference stands still there too, frame-by-frame matching already keeps both clo
 from __future__ import annotations
 
 import math
+from collections import deque
 
 import numpy as np
 import torch
@@ -49,14 +50,12 @@ def stationary_frames(features: torch.Tensor, ratio: float, window: int = 200) -
     x = features.detach().double().cpu()
     step = (x[1:] - x[:-1]).pow(2).sum(1).numpy()  # [N-1] distance of frame t+1 to frame t
     flags = np.zeros(x.shape[0], dtype=bool)
-    recent: list[float] = []  # the last W moving frames' distances, in arrival order
+    recent: deque[float] = deque(maxlen=window)  # the last W moving frames' distances
     for t, d in enumerate(step, start=1):
         still = d == 0.0 or (bool(recent) and d <= ratio * float(np.median(recent)))
         flags[t] = still
         if not still:
             recent.append(float(d))
-            if len(recent) > window:
-                recent.pop(0)
     return torch.from_numpy(flags)
 
 
