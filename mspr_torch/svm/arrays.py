@@ -58,9 +58,15 @@ class SVMArray:
     def decision(self, x: torch.Tensor, chunk_rows: int = 1024) -> torch.Tensor:
         """Decision values of every SVM for every row of ``x``.
 
+        Neighbouring SVMs share most support vectors (with ``negatives: adjacent`` a frame
+        serves about ten of them), so the kernel is evaluated once per distinct support
+        vector and kernel width, and each SVM's sum is a product with its (distinct
+        vectors, n) dual coefficients: ten times fewer exponentials than one per stored
+        vector.
+
         Args:
             x: (Q, P) features; computed in float64 on ``x``'s device.
-            chunk_rows: rows per chunk (memory: chunk_rows x N_sv kernel values).
+            chunk_rows: rows per chunk (memory: chunk_rows x distinct support vectors).
 
         Returns:
             (Q, n) float64 f_j(x_q).
@@ -68,19 +74,32 @@ class SVMArray:
         if x.ndim != 2 or x.shape[1] != self.in_dim:
             raise ValueError(f"SVMArray.decision: x must be (Q, {self.in_dim}), got {tuple(x.shape)}")
         dev = x.device
-        sv = self.support.to(dev, torch.float64)
-        coef = self.dual.to(dev, torch.float64)
-        owner = self.owner.to(dev)
-        gamma = self.gamma.to(dev, torch.float64)[owner]  # (N_sv,)
-        sv_sq = (sv * sv).sum(1)
-        out = []
-        for x_chunk in x.to(torch.float64).split(chunk_rows):
-            d2 = ((x_chunk * x_chunk).sum(1, keepdim=True) + sv_sq[None] - 2.0 * x_chunk @ sv.T).clamp_min(0)
-            k = torch.exp(-gamma[None] * d2) * coef[None]  # (q, N_sv)
-            f = torch.zeros(x_chunk.shape[0], self.n_svms, dtype=torch.float64, device=dev)
-            f.index_add_(1, owner, k)  # sum over each SVM's support vectors -> (q, n)
-            out.append(f)
-        return torch.cat(out) + self.intercept.to(dev, torch.float64)[None]
+        groups = [(g, sv.to(dev), coef.to(dev)) for g, sv, coef in self._kernel_groups()]
+        f = torch.zeros(x.shape[0], self.n_svms, dtype=torch.float64, device=dev)
+        for rows in torch.arange(x.shape[0], device=dev).split(chunk_rows):
+            x_chunk = x[rows].to(torch.float64)
+            x_sq = (x_chunk * x_chunk).sum(1, keepdim=True)
+            for gamma, sv, coef in groups:
+                d2 = (x_sq + (sv * sv).sum(1)[None] - 2.0 * x_chunk @ sv.T).clamp_min(0)  # (q, U)
+                f[rows] += torch.exp(-gamma * d2) @ coef  # (q, n)
+        return f + self.intercept.to(dev, torch.float64)[None]
+
+    def _kernel_groups(self) -> list[tuple[float, torch.Tensor, torch.Tensor]]:
+        """Per distinct kernel width: (gamma, (U, P) distinct support vectors, (U, n) dual coefficients)."""
+        cached = self.__dict__.get("_groups")
+        if cached is not None:
+            return cached
+        sv = self.support.to(torch.float64)
+        gamma = self.gamma.to(torch.float64)[self.owner]  # (N_sv,)
+        groups = []
+        for g in torch.unique(gamma).tolist():
+            keep = (gamma == g).nonzero().squeeze(1)
+            distinct, inverse = torch.unique(sv[keep], dim=0, return_inverse=True)
+            coef = torch.zeros(distinct.shape[0], self.n_svms, dtype=torch.float64)
+            coef.index_put_((inverse, self.owner[keep]), self.dual[keep].to(torch.float64), accumulate=True)
+            groups.append((g, distinct, coef))
+        object.__setattr__(self, "_groups", groups)  # frozen dataclass: a derived cache, not state
+        return groups
 
     def probability(self, decision: torch.Tensor) -> torch.Tensor:
         """(Q, n) Platt probabilities of (Q, n) decision values (libsvm's sigmoid)."""

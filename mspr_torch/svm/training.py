@@ -165,9 +165,37 @@ def _fit_array(x, labels, n_segments, c, gamma, settings, train_mask) -> SVMArra
 
 def _fit_one(x: np.ndarray, y: np.ndarray, c: float, gamma: float, cache_size_mb: float):
     """One binary SVC -> (support vectors, dual coefficients, intercept); positives are 1."""
+    if _libsvm_fit is not None:
+        return _fit_one_libsvm(x, y, c, gamma, cache_size_mb)
     svc = SVC(C=c, kernel="rbf", gamma=gamma, cache_size=cache_size_mb).fit(x, y)
     # classes_ is [0, 1], so a positive decision value means "in this segment"
     return svc.support_vectors_, svc.dual_coef_[0].copy(), float(svc.intercept_[0])
+
+
+def _fit_one_libsvm(x: np.ndarray, y: np.ndarray, c: float, gamma: float, cache_size_mb: float):
+    """:func:`_fit_one` through scikit-learn's libsvm binding, without ``SVC.fit``'s checks.
+
+    The arrays fit thousands of small SVMs (about 100 frames each), and ``SVC.fit``'s
+    input checks took three quarters of each fit. The inputs are checked once per array
+    in :func:`train_array`; the result is SVC's to the last bit (``tests/svm``).
+    """
+    if len(np.unique(y)) != 2:
+        raise ValueError(f"an SVM needs positives and negatives, got labels {np.unique(y).tolist()}")
+    _libsvm_quiet(0)  # libsvm prints its progress unless told otherwise (SVC.fit does the same)
+    out = _libsvm_fit(
+        np.ascontiguousarray(x, dtype=np.float64), np.ascontiguousarray(y, dtype=np.float64),
+        svm_type=0, kernel="rbf", C=float(c), gamma=float(gamma), tol=1e-3, cache_size=float(cache_size_mb),
+    )
+    support_vectors, dual, intercept = out[1], out[3], out[4]
+    # libsvm's raw coefficients are signed for class 0; SVC flips them for two classes
+    return support_vectors, -dual[0], -float(intercept[0])
+
+
+try:  # scikit-learn's own binding of libsvm (what SVC.fit calls); SVC itself without it
+    from sklearn.svm._libsvm import fit as _libsvm_fit
+    from sklearn.svm._libsvm import set_verbosity_wrap as _libsvm_quiet
+except ImportError:  # pragma: no cover - a scikit-learn that moved them
+    _libsvm_fit = _libsvm_quiet = None
 
 
 def _platt(decisions: np.ndarray, targets: np.ndarray) -> tuple[float, float]:

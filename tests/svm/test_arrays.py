@@ -80,3 +80,22 @@ def test_decisions_on_cuda_equal_cpu():
     array = train_array(x, cut_segments(R, 10), SVMSettings(scales=(10,), c_grid=(3.0,), gamma_grid=(1.0,)))
     query = _route(seed=3)
     assert torch.allclose(array.decision(query.cuda()).cpu(), array.decision(query), atol=1e-10)
+
+
+def test_shared_support_vectors_and_mixed_widths_give_the_plain_sum():
+    """decision() evaluates each distinct (support vector, width) once; against the
+    formula summed vector by vector, with vectors shared across SVMs and widths that differ."""
+    g = torch.Generator().manual_seed(3)
+    frames = torch.randn(40, 7, dtype=torch.float64, generator=g)
+    n_svms = 6
+    rows = torch.randint(0, 40, (90,), generator=g)  # frames repeat across (and within) SVMs
+    owner = torch.randint(0, n_svms, (90,), generator=g).sort().values
+    gamma = torch.tensor([0.1, 0.1, 0.5, 0.1, 0.02, 0.5], dtype=torch.float64)
+    array = SVMArray(frames[rows], torch.randn(90, dtype=torch.float64, generator=g), owner,
+                     torch.randn(n_svms, dtype=torch.float64, generator=g), gamma)
+    x = torch.randn(13, 7, dtype=torch.float64, generator=g)
+    want = array.intercept[None].repeat(13, 1)
+    for i in range(90):
+        j = int(owner[i])
+        want[:, j] += array.dual[i] * torch.exp(-gamma[j] * ((x - array.support[i]) ** 2).sum(1))
+    torch.testing.assert_close(array.decision(x, chunk_rows=5), want, rtol=1e-12, atol=1e-12)

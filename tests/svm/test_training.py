@@ -6,6 +6,8 @@ import numpy as np
 import pytest
 import torch
 
+from sklearn.svm import SVC
+
 from mspr_torch.svm import SVMSettings, check_trainable, cut_segments, fold_masks, negative_segments, train_array
 
 
@@ -75,3 +77,25 @@ def test_remainders_join_or_form_segments():
 def test_bad_settings_are_named(bad, match):
     with pytest.raises(ValueError, match=match):
         SVMSettings(**bad)
+
+
+def test_direct_libsvm_fits_are_svcs_to_the_bit(monkeypatch):
+    """The arrays' fits skip SVC.fit's checks; support vectors, dual coefficients and
+    intercepts must be exactly what SVC gives, over sizes, widths and imbalances."""
+    from mspr_torch.svm import training
+
+    assert training._libsvm_fit is not None  # the fast path is what runs here
+    rng = np.random.default_rng(0)
+    for trial in range(12):
+        n, p = int(rng.integers(20, 300)), int(rng.integers(2, 80))
+        x = rng.normal(size=(n, p))
+        y = (rng.random(n) < rng.choice([0.1, 0.5])).astype(np.int64)
+        y[0], y[1] = 1, 0
+        c, gamma = float(rng.choice([1.0, 10.0])), float(rng.choice([0.01, 0.1, 1.0])) / p
+        fast = training._fit_one(x, y, c, gamma, 200)
+        svc = SVC(C=c, kernel="rbf", gamma=gamma).fit(x, y)
+        assert np.array_equal(fast[0], svc.support_vectors_), trial
+        assert np.array_equal(fast[1], svc.dual_coef_[0]), trial
+        assert fast[2] == float(svc.intercept_[0]), trial
+    with pytest.raises(ValueError, match="positives and negatives"):
+        training._fit_one(x, np.ones(n, np.int64), 1.0, 0.1, 200)
