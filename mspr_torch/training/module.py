@@ -233,6 +233,7 @@ class HeadTrainer(L.LightningModule):
         self._candidate_L: torch.Tensor | None = None  # (H, E, P) metric of that search
         self._refresh_interval = self.refresh.every  # epochs from the latest search to the next
         self._train_emb_cache: tuple[int, torch.Tensor] | None = None  # (global_step, (H, N, E))
+        self._euclidean_accuracy: torch.Tensor | None = None  # (H,) held-out accuracy at shrinkage 0
 
     @property
     def n_train(self) -> int:
@@ -333,14 +334,7 @@ class HeadTrainer(L.LightningModule):
             grid = self.shrinkage_grid if choose_shrinkage else (1.0,)
             best = best_alpha = None
             for alpha in grid:
-                if alpha == 1.0:
-                    db_emb = train_emb if db is None else train_emb[:, db]
-                    val_emb = self.bank.embed(self.val_x)
-                else:
-                    L = shrink_toward_euclidean(self.bank.L.detach(), alpha).to(self.val_x)
-                    db_emb = torch.einsum("np,hep->hne", self.train_x if db is None else self.train_x[db], L)
-                    val_emb = torch.einsum("np,hep->hne", self.val_x, L)
-                acc = knn_accuracy(val_emb, db_emb, self.val_labels, db_labels, k=self.hparams.val_knn_k)
+                acc = self._accuracy_at(alpha, train_emb, db, db_labels)
                 if choose_shrinkage:  # heads chosen together compare their mean accuracy
                     g = self.shrinkage_groups
                     group_acc = torch.zeros(int(g.max()) + 1, dtype=acc.dtype, device=acc.device)
@@ -359,6 +353,28 @@ class HeadTrainer(L.LightningModule):
             if choose_shrinkage:
                 self.shrink_alpha.copy_(best_alpha.to(self.shrink_alpha))
             return best
+
+    def _accuracy_at(self, alpha: float, train_emb: torch.Tensor, db: torch.Tensor | None,
+                     db_labels: torch.Tensor) -> torch.Tensor:
+        """(H,) held-out k-NN accuracy of the heads shrunk by ``alpha`` toward Euclidean."""
+        if alpha == 0.0:
+            # the Euclidean metric (any scale of I ranks alike) does not change: computed once
+            if self._euclidean_accuracy is None:
+                db_x = self.train_x if db is None else self.train_x[db]
+                h = self.bank.n_heads
+                e = self.bank.out_dim
+                self._euclidean_accuracy = knn_accuracy(
+                    self.val_x[None, :, :e].expand(h, -1, -1), db_x[None, :, :e].expand(h, -1, -1),
+                    self.val_labels, db_labels, k=self.hparams.val_knn_k)
+            return self._euclidean_accuracy.to(self.val_x.device)
+        if alpha == 1.0:
+            db_emb = train_emb if db is None else train_emb[:, db]
+            val_emb = self.bank.embed(self.val_x)
+        else:
+            L = shrink_toward_euclidean(self.bank.L.detach(), alpha).to(self.val_x)
+            db_emb = torch.einsum("np,hep->hne", self.train_x if db is None else self.train_x[db], L)
+            val_emb = torch.einsum("np,hep->hne", self.val_x, L)
+        return knn_accuracy(val_emb, db_emb, self.val_labels, db_labels, k=self.hparams.val_knn_k)
 
     def training_step(self, batch: Any, batch_idx: int) -> torch.Tensor:
         batch = batch[0] if isinstance(batch, (list, tuple)) else batch  # (A,) positions among the anchors

@@ -140,3 +140,27 @@ def test_step_with_views_equals_the_loss_on_every_frame():
                        anchors=module.anchor_index[batch], candidates=module.candidates)
     (g_want,) = torch.autograd.grad(want, bank.L)
     assert torch.allclose(got, want, rtol=1e-5) and torch.allclose(g_got, g_want, rtol=1e-4, atol=1e-6)
+
+
+def test_the_euclidean_accuracy_computed_once_stays_that_of_shrinkage_zero():
+    """Validation keeps shrinkage 0's accuracy from its first computation; after the heads
+    move it must still be what the Euclidean metric gives, and every other alpha fresh."""
+    x = walk()
+    tilings = build_tilings([Scale(6, 2), Scale(12, 1)], n_frames=x.shape[0])
+    bank = HeadBank([Scale(6, 2), Scale(12, 1)], x.shape[1])
+    module = HeadTrainer(bank, LMNNLoss(search="nearest", max_candidates=8), x, tilings,
+                         views=views_of(x), shrinkage=[0.0, 1.0])
+    module.on_fit_start()
+    module.heldout_accuracy(choose_shrinkage=True)
+    with torch.no_grad():
+        bank.L.copy_(torch.randn(bank.L.shape, generator=torch.Generator().manual_seed(5)))
+    db = module.database
+    eye = torch.eye(x.shape[1])[None].expand(3, -1, -1)
+    want = knn_accuracy(module.val_x @ eye, module.train_x[db] @ eye, module.val_labels, module.train_labels[:, db])
+    learned = knn_accuracy(bank.embed(module.val_x), bank.embed(module.train_x[db]),
+                           module.val_labels, module.train_labels[:, db])
+    assert not torch.equal(learned, want)  # the moved heads rank otherwise
+    acc = module.heldout_accuracy(choose_shrinkage=True)
+    best = torch.maximum(want, learned)
+    assert torch.equal(acc, best)
+    assert torch.equal(module.shrink_alpha, (learned > want).float())
