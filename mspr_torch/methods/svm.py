@@ -11,10 +11,13 @@ from __future__ import annotations
 
 import logging
 from collections.abc import MutableMapping
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
+import torch
 
+from mspr_torch.match import Match
 from mspr_torch.methods.base import Method
 from mspr_torch.methods.inputs import MethodInputs
 from mspr_torch.methods.results import MethodOutput, MethodResult
@@ -70,11 +73,17 @@ class SVMArrays(Method):
             "gamma_multiple": [a.gamma_multiple for a in arrays],
             "cv_accuracy": [a.cv_accuracy for a in arrays],
         }
-        results = [MethodResult(name, inputs.to_frames(matches[len(sizes)]).cpu(), extra)]
+        results = [MethodResult(name, inputs.to_frames(at_equal_speed(matches[len(sizes)])).cpu(), extra)]
         for n in range(2, len(sizes)):
-            results.append(MethodResult(f"{name}_k{n}", inputs.to_frames(matches[n]).cpu(),
+            results.append(MethodResult(f"{name}_k{n}", inputs.to_frames(at_equal_speed(matches[n])).cpu(),
                                         {**extra, "n_scales": n}, headline=False))
         return MethodOutput(tuple(results))
+
+
+def at_equal_speed(match: Match) -> Match:
+    """The arrays read a query window against the reference one for one: speed 1 where answered."""
+    speed = torch.where(match.index >= 0, 1.0, float("nan")).to(torch.float64)
+    return replace(match, speed=speed)
 
 
 def index_lengths(settings: SVMSettings, inputs: MethodInputs) -> list[int]:

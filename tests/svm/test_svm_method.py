@@ -58,7 +58,12 @@ def test_gardens_point_night(gardens_point_dir, tmp_path):
     trained = {}
     for m in methods.values():
         m.attach_store(trained)
-    scored = evaluate_run(run_methods(methods, inputs), pair).methods
+    run = run_methods(methods, inputs)
+    for name, result in run.results.items():  # the arrays match one for one: speed 1 where answered
+        answered = result.match.index >= 0
+        assert answered.any() and torch.equal(result.match.speed.isnan(), ~answered), name
+        assert (result.match.speed[answered] == 1.0).all(), name
+    scored = evaluate_run(run, pair).methods
     got = {k: (v.metrics.recall_at_100p, v.metrics.auc) for k, v in scored.items()}
     assert set(got) == {"svm_multi_scale", "svm_multi_scale_k2", "svm_single_scale", "svm_paper", "svm_paper_k2"}
     for name in GP_R100P_FLOOR:
