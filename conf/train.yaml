@@ -43,7 +43,7 @@ speed_search:
   when: auto          # auto: only when frames are matched as they are (no distance) | always | never
   smoothing_frames: 1 # causal mean of costs over this many frames picks each frame's speed
   profile_frames: 144 # refine: the grid's speeds -> a running-median profile over this many frames; match along it (0: off)
-  refine_factors: [0.92, 0.96, 1.04, 1.08]   # relative speeds around the profile, with 1
+  refine_factors: [0.96, 0.98, 1.02, 1.04]   # relative speeds around the grid's profile, with 1 (2 % steps: it is 1.5-2 % off at constant speeds)
   min_windows: 4      # auto: only when min_speed x query frames >= this x the longest window
   shared_distances_gb: 2.0  # hypotheses share each head's distance matrix when all fit (0: never)
   # Multi-scale methods: hold the query still along the profile on frames that repeat the
@@ -64,6 +64,7 @@ speed_search:
     max_step: 3           # the most reference frames one query frame may advance
     fit_frames: 48        # frames of the traced-back path the speed is fitted on
     fit_degree: 2         # 2: slope of a quadratic at the newest frame (no lag); 1: a line
+    refine_factors: [0.92, 0.96, 1.04, 1.08]   # around this profile (its slope errs by more)
 
 # Method whose recall at 100 % precision train.py returns (the objective of sweeps).
 objective: multi_scale

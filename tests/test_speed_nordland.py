@@ -5,10 +5,11 @@ training, so the test measures speed search and stops alone), the default speed 
 the query without positions, re-driven by ``mspr_torch.data.variants``. ``multi_scale``
 and the single scales run through the pipeline as a user's ``eval.py`` would.
 
-Measured (R@100P / AUC of ``multi_scale``, the default 144-frame speed profile): equal
-speed 0.778 / 0.847; a 20-frame stop at frame 850 with stops held (the default) 0.782 /
-0.850, left as they are (``speed_search.stationary_ratio=0``) 0.220 / 0.805; at 1.33x
-0.649 / 0.815. The best single window with the same search: 0.266 / 0.784 on the stop,
+Measured (R@100P / AUC of ``multi_scale``, the default 144-frame speed profile and
+x0.96...1.04 around it): equal speed 0.787 / 0.846; a 20-frame stop at frame 850 with
+stops held (the default) 0.790 / 0.849, left as they are (``speed_search.stationary_ratio=0``)
+0.220 / 0.805; at 1.33x 0.726 / 0.814 (0.649 / 0.815 with x0.92...1.08 around the
+profile). The best single window with the same search: 0.266 / 0.784 on the stop,
 0.150 / 0.813 at 1.33x. (With the earlier 48-frame profile: equal 0.797 / 0.866, held
 0.800 / 0.868, 1.33x 0.776 / 0.847: on this Euclidean sub-route the longer profile is
 worse.) The floors leave about 0.03 for other BLAS roundings; the stop must stay within
@@ -82,4 +83,4 @@ def test_nordland_stop_and_constant_speed(checkpoint, tmp_path):
     for figures in (held, fast):
         best = figures["single_scale_best"]
         assert figures["multi_scale"][0] >= best[0] and figures["multi_scale"][1] >= best[1]
-    assert fast["multi_scale"][0] >= 0.62 and fast["multi_scale"][1] >= 0.79
+    assert fast["multi_scale"][0] >= 0.69 and fast["multi_scale"][1] >= 0.79

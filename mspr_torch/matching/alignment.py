@@ -27,7 +27,7 @@ equal-speed sums (:func:`~mspr_torch.matching.speeds.query_steps_along`).
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 
 import numpy as np
 import torch
@@ -36,6 +36,14 @@ from mspr_torch.matching.distances import pairwise_sq_dist
 
 #: Query rows of distances computed at a time (their (rows, R) block is all that is held).
 ROWS_PER_BLOCK = 256
+
+
+def relative_speeds(factors: Sequence[float], name: str) -> tuple[float, ...]:
+    """``(1.0, *the other factors ascending)``; ValueError naming ``name`` unless all are positive."""
+    values = [float(f) for f in factors]
+    if any(not (f > 0 and math.isfinite(f)) for f in values):
+        raise ValueError(f"{name} must be positive, got {list(factors)}")
+    return (1.0, *sorted(f for f in values if f != 1.0))
 
 
 class AlignmentProfile:
@@ -52,6 +60,9 @@ class AlignmentProfile:
             speed by about W / 2) or 2 (a quadratic: its slope at the newest frame).
         min_speed: floor of the profile (it must stay positive; a stop is then
             about ``min_speed`` reference frames per frame).
+        refine_factors: relative speeds around this profile the query is also matched
+            at (and 1). Wider than the grid profile's (``speed_search.refine_factors``):
+            the quadratic's end slope errs by more than the grid's few per cent.
     """
 
     def __init__(
@@ -63,6 +74,7 @@ class AlignmentProfile:
         fit_frames: int = 48,
         fit_degree: int = 2,
         min_speed: float = 0.02,
+        refine_factors: Sequence[float] = (0.92, 0.96, 1.04, 1.08),
     ) -> None:
         checks = {
             "step_penalty": (step_penalty, step_penalty >= 0 and math.isfinite(step_penalty), ">= 0"),
@@ -84,10 +96,12 @@ class AlignmentProfile:
         self.fit_frames = fit_frames
         self.fit_degree = fit_degree
         self.min_speed = float(min_speed)
+        self.refine_factors = relative_speeds(refine_factors, "speed_search.alignment.refine_factors")
 
     def __repr__(self) -> str:
         return (f"AlignmentProfile(step_penalty={self.step_penalty}, restart_penalty={self.restart_penalty}, "
-                f"max_step={self.max_step}, fit_frames={self.fit_frames}, fit_degree={self.fit_degree})")
+                f"max_step={self.max_step}, fit_frames={self.fit_frames}, fit_degree={self.fit_degree}, "
+                f"refine_factors={list(self.refine_factors)})")
 
     def profile(self, query: torch.Tensor, ref: torch.Tensor) -> torch.Tensor:
         """The causal speed profile of a query against a reference.

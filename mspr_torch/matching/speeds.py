@@ -26,7 +26,7 @@ import numpy as np
 import torch
 
 from mspr_torch.match import Match
-from mspr_torch.matching.alignment import AlignmentProfile
+from mspr_torch.matching.alignment import AlignmentProfile, relative_speeds
 from mspr_torch.matching.resample import ResampledTraverse, match_to_frames, resample_by_distance
 
 WHEN = ("auto", "always", "never")
@@ -60,7 +60,9 @@ class SpeedSearch:
             confident of those. A grid can only come near a speed between its points,
             and long windows drift off a slightly wrong speed; the profile follows the
             actual one.
-        refine_factors: relative speeds around the profile tried when refining.
+        refine_factors: relative speeds around the grid's profile tried when refining
+            (2 % steps: at constant speeds the profile is 1.5-2 % off, more than 1 % of a
+            96-frame window; the alignment's profile has its own, ``alignment.refine_factors``).
         profile: where multi-scale methods take the speed profile from: "alignment"
             (a causal monotone alignment of the finest scale's frames,
             :mod:`mspr_torch.matching.alignment`; the grid is then not verified) or
@@ -95,7 +97,7 @@ class SpeedSearch:
         when: str = "auto",
         smoothing_frames: int = 1,
         profile_frames: int = 144,
-        refine_factors: Sequence[float] = (0.92, 0.96, 1.04, 1.08),
+        refine_factors: Sequence[float] = (0.96, 0.98, 1.02, 1.04),
         min_windows: float = 4.0,
         profile: str = "grid",
         alignment: AlignmentProfile | Mapping | None = None,
@@ -123,10 +125,7 @@ class SpeedSearch:
         if not (isinstance(profile_frames, int) and profile_frames >= 0):
             raise ValueError(f"speed_search.profile_frames must be an int >= 0, got {profile_frames!r}")
         self.profile_frames = profile_frames
-        factors = [float(f) for f in refine_factors]
-        if any(not (f > 0 and math.isfinite(f)) for f in factors):
-            raise ValueError(f"speed_search.refine_factors must be positive, got {list(refine_factors)}")
-        self.refine_factors = (1.0, *sorted(f for f in factors if f != 1.0))
+        self.refine_factors = relative_speeds(refine_factors, "speed_search.refine_factors")
         if not min_windows >= 0:
             raise ValueError(f"speed_search.min_windows must be >= 0, got {min_windows!r}")
         self.min_windows = float(min_windows)

@@ -93,7 +93,7 @@ class MultiScale(Method):
             # one visual odometer for all scales: the finest scale's frames aligned monotonically
             fine = base[0]
             profile = inputs.speed.alignment.profile(fine.query[0], fine.ref[0])
-            candidates += [inputs.along(self.embeddings, profile * f) for f in inputs.refine_factors]
+            candidates += [inputs.along(self.embeddings, profile * f) for f in inputs.speed.alignment.refine_factors]
         if candidates:
             runs, match, winner = self._best_of(verifier, candidates, inputs, sizes)
             n_runs += len(runs)

@@ -121,6 +121,7 @@ def test_path_slopes_of_a_straight_path():
     ({"fit_frames": 4}, "fit_frames"),
     ({"fit_degree": 3}, "fit_degree"),
     ({"min_speed": 0.0}, "min_speed"),
+    ({"refine_factors": [1.05, 0.0]}, r"alignment\.refine_factors"),
 ])
 def test_bad_settings_name_the_value(kwargs, match):
     with pytest.raises(ValueError, match=match):
@@ -130,6 +131,9 @@ def test_bad_settings_name_the_value(kwargs, match):
 def test_speed_search_takes_the_alignment_settings():
     search = SpeedSearch(profile="alignment", alignment={"step_penalty": 0.5, "fit_frames": 96})
     assert search.alignment.step_penalty == 0.5 and search.alignment.fit_frames == 96
+    # each profile has its own factors around it, 1 first
+    assert search.alignment.refine_factors == (1.0, 0.92, 0.96, 1.04, 1.08)
+    assert search.refine_factors == (1.0, 0.96, 0.98, 1.02, 1.04)
     with pytest.raises(ValueError, match="speed_search.profile"):
         SpeedSearch(profile="dp")
     with pytest.raises(TypeError, match="speed_search.alignment"):

@@ -42,6 +42,7 @@ def test_grid_is_geometric_with_equal_speed_first():
     ({"min_speed": math.inf}, "positive"),
     ({"stationary_ratio": -0.1}, "stationary_ratio"), ({"stationary_ratio": math.nan}, "stationary_ratio"),
     ({"stationary_window": 0}, "stationary_window"),
+    ({"refine_factors": [0.98, -1.0]}, r"speed_search\.refine_factors must be positive"),
 ])
 def test_bad_settings_name_the_value(kwargs, match):
     with pytest.raises(ValueError, match=match):
