@@ -40,7 +40,10 @@ ROWS_PER_BLOCK = 256
 
 def relative_speeds(factors: Sequence[float], name: str) -> tuple[float, ...]:
     """``(1.0, *the other factors ascending)``; ValueError naming ``name`` unless all are positive."""
-    values = [float(f) for f in factors]
+    try:
+        values = [float(f) for f in factors]
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a list of positive numbers, got {factors!r}") from None
     if any(not (f > 0 and math.isfinite(f)) for f in values):
         raise ValueError(f"{name} must be positive, got {list(factors)}")
     return (1.0, *sorted(f for f in values if f != 1.0))

@@ -43,6 +43,8 @@ def test_grid_is_geometric_with_equal_speed_first():
     ({"stationary_ratio": -0.1}, "stationary_ratio"), ({"stationary_ratio": math.nan}, "stationary_ratio"),
     ({"stationary_window": 0}, "stationary_window"),
     ({"refine_factors": [0.98, -1.0]}, r"speed_search\.refine_factors must be positive"),
+    ({"refine_factors": 0.98}, r"speed_search\.refine_factors must be a list"),
+    ({"refine_factors": ["fast"]}, r"speed_search\.refine_factors must be a list"),
 ])
 def test_bad_settings_name_the_value(kwargs, match):
     with pytest.raises(ValueError, match=match):
