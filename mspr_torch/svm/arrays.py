@@ -76,12 +76,12 @@ class SVMArray:
         dev = x.device
         groups = [(g, sv.to(dev), coef.to(dev)) for g, sv, coef in self._kernel_groups()]
         f = torch.zeros(x.shape[0], self.n_svms, dtype=torch.float64, device=dev)
-        for rows in torch.arange(x.shape[0], device=dev).split(chunk_rows):
-            x_chunk = x[rows].to(torch.float64)
+        for start in range(0, x.shape[0], chunk_rows):
+            x_chunk = x[start : start + chunk_rows].to(torch.float64)
             x_sq = (x_chunk * x_chunk).sum(1, keepdim=True)
             for gamma, sv, coef in groups:
                 d2 = (x_sq + (sv * sv).sum(1)[None] - 2.0 * x_chunk @ sv.T).clamp_min(0)  # (q, U)
-                f[rows] += torch.exp(-gamma * d2) @ coef  # (q, n)
+                f[start : start + chunk_rows] += torch.exp(-gamma * d2) @ coef  # (q, n)
         return f + self.intercept.to(dev, torch.float64)[None]
 
     def _kernel_groups(self) -> list[tuple[float, torch.Tensor, torch.Tensor]]:
