@@ -13,6 +13,7 @@ the value ``SVC.decision_function`` gives (positive: x is in segment j).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Any
 
 import torch
@@ -74,21 +75,19 @@ class SVMArray:
         if x.ndim != 2 or x.shape[1] != self.in_dim:
             raise ValueError(f"SVMArray.decision: x must be (Q, {self.in_dim}), got {tuple(x.shape)}")
         dev = x.device
-        groups = [(g, sv.to(dev), coef.to(dev)) for g, sv, coef in self._kernel_groups()]
+        groups = [(g, sv.to(dev), (sv * sv).sum(1).to(dev), coef.to(dev)) for g, sv, coef in self._kernel_groups]
         f = torch.zeros(x.shape[0], self.n_svms, dtype=torch.float64, device=dev)
         for start in range(0, x.shape[0], chunk_rows):
             x_chunk = x[start : start + chunk_rows].to(torch.float64)
             x_sq = (x_chunk * x_chunk).sum(1, keepdim=True)
-            for gamma, sv, coef in groups:
-                d2 = (x_sq + (sv * sv).sum(1)[None] - 2.0 * x_chunk @ sv.T).clamp_min(0)  # (q, U)
+            for gamma, sv, sv_sq, coef in groups:
+                d2 = (x_sq + sv_sq[None] - 2.0 * x_chunk @ sv.T).clamp_min(0)  # (q, U)
                 f[start : start + chunk_rows] += torch.exp(-gamma * d2) @ coef  # (q, n)
         return f + self.intercept.to(dev, torch.float64)[None]
 
+    @cached_property
     def _kernel_groups(self) -> list[tuple[float, torch.Tensor, torch.Tensor]]:
         """Per distinct kernel width: (gamma, (U, P) distinct support vectors, (U, n) dual coefficients)."""
-        cached = self.__dict__.get("_groups")
-        if cached is not None:
-            return cached
         sv = self.support.to(torch.float64)
         gamma = self.gamma.to(torch.float64)[self.owner]  # (N_sv,)
         groups = []
@@ -98,7 +97,6 @@ class SVMArray:
             coef = torch.zeros(distinct.shape[0], self.n_svms, dtype=torch.float64)
             coef.index_put_((inverse, self.owner[keep]), self.dual[keep].to(torch.float64), accumulate=True)
             groups.append((g, distinct, coef))
-        object.__setattr__(self, "_groups", groups)  # frozen dataclass: a derived cache, not state
         return groups
 
     def probability(self, decision: torch.Tensor) -> torch.Tensor:
