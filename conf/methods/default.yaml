@@ -38,7 +38,9 @@ seqslam:
 svm_multi_scale:                     # SVM arrays per scale, coherent on the finest (conf/svm)
   _target_: mspr_torch.methods.SVMArrays
   settings: ${svm}
+  speed_search: false                # true: the speed hypotheses of speed_search too (docs/svm.md)
 svm_single_scale:                    # the finest SVM array alone (the same trained array)
   _target_: mspr_torch.methods.SVMArrays
   settings: ${svm}
   max_scales: 1
+  speed_search: false

@@ -183,3 +183,45 @@ def test_grid_answers_compete_with_the_profile(traverses):
     assert both_metrics.auc >= 0.78
     with pytest.raises(ValueError, match="keep_grid"):
         SpeedSearch(keep_grid="yes")
+
+
+def test_svm_arrays_read_the_query_under_the_speed_hypotheses(traverses):
+    """svm_multi_scale with speed_search: the stages the other multi-scale methods run.
+
+    Measured on this walk at 1.5x (R@100P / AUC): at equal speed only 0.000 / 0.324, with
+    the speed hypotheses 0.000 / 0.567, reported speed 1.517 (median). The arrays are weak
+    on this 8-d walk whatever the speed (0.000 / 0.655 frame-aligned), so only AUC and the
+    speed are asserted.
+    """
+    from mspr_torch.methods import SVMArrays
+    from mspr_torch.svm import SVMSettings
+
+    pair, ref, qry = traverses
+    variant = speed_variant(pair, "constant", drop_distance=True, speed=1.5)
+    qv = qry[torch.as_tensor(variant_frames(N, "constant", speed=1.5))]
+    bank = HeadBank([Scale(size=s, offsets=1) for s in SIZES], in_dim=DIM)
+    inputs = build_inputs(variant, ref, qv, bank, SequenceMatcher(), torch.device("cpu"),
+                          centring="none", speed_search=SpeedSearch())
+    assert inputs.speed_search
+    searched = SVMArrays(settings=SVMSettings(), speed_search=True)
+    plain = SVMArrays(settings=SVMSettings())  # the default: equal speed only
+    on = searched.run("svm", inputs).results
+    off = plain.run("svm", inputs).results
+    on_m, off_m = (evaluate_match(r[0].match, variant.ground_truth) for r in (on, off))
+    assert on_m.auc >= off_m.auc + 0.15
+    speed = on[0].match.speed
+    assert float(speed[torch.isfinite(speed)].median()) == pytest.approx(1.5, rel=0.03)
+    assert on[0].extra["speed_hypotheses"] >= 17 and "speed_hypotheses" not in off[0].extra
+    # off: the arrays read the query one for one, as without speed search at all
+    never = build_inputs(variant, ref, qv, bank, SequenceMatcher(), torch.device("cpu"),
+                         centring="none", speed_search=SpeedSearch(when="never"))
+    alone = plain.run("svm", never).results
+    for a, b in zip(off, alone):
+        assert torch.equal(a.match.index, b.match.index) and torch.equal(a.match.cost, b.match.cost)
+    answered = off[0].match.index >= 0
+    assert bool((off[0].match.speed[answered] == 1.0).all())
+    # the results with fewer scales choose among the same hypotheses
+    assert [r.name for r in on] == [r.name for r in off] == ["svm", "svm_k2"]
+    assert float(on[1].match.speed[torch.isfinite(on[1].match.speed)].median()) == pytest.approx(1.5, rel=0.05)
+    with pytest.raises(ValueError, match="speed_search"):
+        SVMArrays(settings=SVMSettings(), speed_search="yes")

@@ -1,0 +1,112 @@
+"""The stages of speed search that every multi-scale method runs alike.
+
+Without distance to resample by, a multi-scale method verifies the query under every
+constant speed hypothesis of the grid (every scale of a hypothesis sees the query
+resampled alike), holds the query's stops where the grid's answers place them, and
+verifies it again along the speed profile the grid's answers trace and around it
+(:mod:`mspr_torch.matching.speeds`). Each frame keeps the most confident answer of the
+last stage. What "verify" means is the method's own (coarse-to-fine sequence
+verification, SVM arrays); the stages are shared so that every multi-scale method
+meets a speed change the same way.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import torch
+
+from mspr_torch.match import Match
+from mspr_torch.matching import best_per_frame, interpolated_speed, speed_profile
+from mspr_torch.methods.inputs import MethodInputs, SpeedHypothesis
+
+#: ``hypotheses -> one result per hypothesis`` (the method's own verification).
+Verify = Callable[[list[SpeedHypothesis]], list[Any]]
+#: ``(hypothesis, its result) -> Match over the Q query frames`` (the answers to compare).
+FrameMatch = Callable[[SpeedHypothesis, Any], Match]
+
+
+@dataclass(frozen=True)
+class SpeedStage:
+    """The hypotheses of one stage, their results, and each frame's most confident answer.
+
+    Attributes:
+        runs: (hypothesis, the method's result) per hypothesis verified.
+        match: per query frame the most confident answer (a Match over the Q frames).
+        winner: (Q,) long index into ``runs`` of each frame's answer.
+        n_verified: hypotheses verified over all stages up to this one.
+    """
+
+    runs: list[tuple[SpeedHypothesis, Any]]
+    match: Match
+    winner: torch.Tensor
+    n_verified: int
+
+
+def verify_stage(
+    hyps: list[SpeedHypothesis], verify: Verify, frame_match: FrameMatch, inputs: MethodInputs, n_before: int = 0
+) -> SpeedStage:
+    """Verify ``hyps`` and keep each frame's most confident answer."""
+    results = verify(hyps)
+    runs = list(zip(hyps, results))
+    match, winner = best_per_frame([frame_match(h, r) for h, r in runs], inputs.speed_smoothing)
+    return SpeedStage(runs, match, winner, n_before + len(runs))
+
+
+def search_speeds(inputs: MethodInputs, embeddings: str, verify: Verify, frame_match: FrameMatch) -> SpeedStage:
+    """The query verified under the inputs' speed hypotheses, stage by stage.
+
+    Without speed search this is one stage of one hypothesis (the query as it is, or on
+    distance steps). With it: the grid of constant speeds; the grid again with the
+    query's stops held where the grid's answers place them (when there are any); then,
+    when ``speed_search.profile_frames`` > 0, the speed profile the grid traces times
+    each refinement factor (``profile=grid``), and/or the finest scale's monotone
+    alignment's profile (``alignment``, ``both``), whose answers replace the grid's
+    (``keep_grid``: they compete frame by frame).
+
+    Args:
+        inputs: the run's inputs.
+        embeddings: "learned" or "euclidean": whose scales the hypotheses carry (and
+            whose finest scale the alignment reads).
+        verify: the method's verification of a list of hypotheses.
+        frame_match: a hypothesis's result as answers over the query frames.
+
+    Returns:
+        The last stage.
+    """
+    source = inputs.speed.profile if inputs.speed_search and inputs.resampled is None else "grid"
+    candidates: list[SpeedHypothesis] = []
+    stage = None
+    grid = None
+    if source in ("grid", "both"):
+        stage = verify_stage(list(inputs.hypotheses(embeddings)), verify, frame_match, inputs)
+        if inputs.speed_search and inputs.speed_profile_frames:
+            # where the query stands still alone (placed by the grid's answers): the grid again,
+            # those stops held (letting the unheld answers compete brings back their confident
+            # false matches after the stop)
+            hold = inputs.stops_to_hold(stage.match.index)
+            if hold is not None:
+                hyps = list(inputs.hypotheses(embeddings, hold))
+                stage = verify_stage(hyps, verify, frame_match, inputs, stage.n_verified)
+            # again along the speed profile the grid found, and around it
+            estimate = interpolated_speed([frame_match(h, r) for h, r in stage.runs], [h.speed for h, _ in stage.runs])
+            profile = speed_profile(estimate, inputs.speed_profile_frames, skip=hold)
+            candidates += [inputs.along(embeddings, profile * f, hold) for f in inputs.refine_factors]
+            if inputs.speed.keep_grid:
+                grid = stage
+    if source in ("alignment", "both"):
+        # one visual odometer for all scales: the finest scale's frames aligned monotonically
+        fine = inputs.scales(embeddings)[0]
+        profile = inputs.speed.alignment.profile(fine.query[0], fine.ref[0])
+        candidates += [inputs.along(embeddings, profile * f) for f in inputs.speed.alignment.refine_factors]
+    if not candidates:
+        return stage
+    n_before = 0 if stage is None else stage.n_verified
+    stage = verify_stage(candidates, verify, frame_match, inputs, n_before)
+    if grid is not None:  # the grid's own answers compete with the profile's
+        match, pick = best_per_frame([stage.match, grid.match])
+        winner = torch.where(pick == 0, stage.winner, grid.winner + len(stage.runs))
+        stage = SpeedStage(stage.runs + grid.runs, match, winner, stage.n_verified)
+    return stage
