@@ -6,9 +6,10 @@ size) so that features are included: backbone (Gist by default), PCA, centring, 
 distance row per head, the window sums and the verification of the current window.
 
 The batch figure is the default ``MultiScale`` method on the same reference and Q
-query frames at equal speed (the matching the localiser streams), divided by Q; the
-batch run with speed search (17 hypotheses, the default without distance) is printed
-beside it. Times are medians; compare ratios within one run (shared machines are noisy).
+query frames at equal speed (the matching the localiser streams), divided by Q. With
+``--speed-search``, the localiser under the default speed hypotheses (17 constant speeds
+and 5 along the profile; the answers of a hypothesis that reached no new step are
+reused) and the batch run with speed search are printed beside it. Times are medians; compare ratios within one run (shared machines are noisy).
 
     python benchmarks/bench_localise.py [--n 3576] [--dim 64] [--frames 300] [--device cpu|cuda] [--threads 2] [--quick]
 """
@@ -53,7 +54,8 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=300, help="streamed query frames timed")
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--threads", type=int, default=2)
-    ap.add_argument("--speed-search", action="store_true", help="also time the batch run with speed search")
+    ap.add_argument("--speed-search", action="store_true",
+                    help="also time streaming and the batch run with speed search")
     ap.add_argument("--quick", action="store_true", help="a small reference, few frames (a smoke run)")
     args = ap.parse_args()
     if args.quick:
@@ -98,6 +100,22 @@ def main() -> None:
     m_ms = statistics.median(match_t[warm:]) * 1e3
     t_ms = statistics.median(total_t[warm:]) * 1e3
     p95 = float(np.percentile(np.array(total_t[warm:]) * 1e3, 95))
+    s_ms = s_p95 = None
+    if args.speed_search:  # the same frames under the speed hypotheses (features excluded)
+        searched = Localiser(backbone=backbone, pca=pca, bank=bank, reference=reference,
+                             verifier=CoarseToFine(matcher=matcher), warmup_frames=20, device=dev,
+                             speed_search=SpeedSearch())
+        xs = [loc.features(images[i % args.frames]) for i in range(args.frames)]
+        reach = searched.history  # the slowest hypothesis's longest window fills the state
+        timed = []
+        for i in range(reach + args.frames):
+            _sync(dev)
+            t0 = time.perf_counter()
+            searched.step_features(xs[i % args.frames])
+            _sync(dev)
+            timed.append(time.perf_counter() - t0)
+        s_ms = statistics.median(timed[reach:]) * 1e3
+        s_p95 = float(np.percentile(np.array(timed[reach:]) * 1e3, 95))
 
     # Batch: the default MultiScale over a whole query at equal speed, and with speed search.
     q = args.n
@@ -127,8 +145,10 @@ def main() -> None:
           f"frame (features not included) -> streaming matching costs {m_ms / (b_equal / q * 1e3):.1f}x the "
           f"batch per frame")
     if b_speed is not None:
-        print(f"  batch with speed search ({len(SpeedSearch().speeds)} hypotheses + profile): {b_speed:.2f} s = "
-              f"{b_speed / q * 1e3:.2f} ms per frame (not streamed)")
+        print(f"  streaming with speed search ({len(SpeedSearch().speeds)} hypotheses + {len(SpeedSearch().refine_factors)} "
+              f"along the profile): matching and verification {s_ms:.1f} ms per frame median (p95 {s_p95:.1f} ms), "
+              f"{s_ms / m_ms:.1f}x equal speed's")
+        print(f"  batch with speed search: {b_speed:.2f} s = {b_speed / q * 1e3:.2f} ms per frame")
     print(f"  target: at most 20 ms per frame with features -> {'met' if t_ms <= 20 else 'NOT met'}")
 
 

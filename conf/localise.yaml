@@ -4,6 +4,7 @@ source: ???              # image folder (natural name order) or video file (.mp4
 out: ${hydra:runtime.output_dir}/answers.csv   # one row per frame, renamed from .partial at the end; null: none
 device: auto             # auto | cpu | cuda | cuda:1 ...
 odometry: null           # CSV with header distance_m, one row per frame: match on the run's distance steps
+speed_search: null       # without odometry: null as the run (auto: when the reference is long enough) | true | false
 threshold: null          # confidence (cost) above which an answer is withheld; null: every answer stands
 strict_frame_shape: true # refuse images of another size than the reference's (false: resize any)
 print_every: 1           # print every n-th answer (0: none)

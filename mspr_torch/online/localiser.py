@@ -15,10 +15,11 @@ frame (tested frame by frame).
     for image in camera:
         result = loc.step(image)       # result.index: reference frame or None
 
-Frames are matched as they come, at equal speed, or, given the odometry of every frame
-(``step(image, odometry=metres)``), on the run's distance steps as batch matching does
-(causal resampling: a step shows the frame at which it is reached). The speed search of
-batch runs without distance (:mod:`mspr_torch.matching.speeds`) is not streamed.
+Frames are matched as they come, under the speed hypotheses of batch matching without
+distance (:mod:`mspr_torch.online.speed`: the grid, held stops, the speed profile), or at
+equal speed, or, given the odometry of every frame (``step(image, odometry=metres)``), on
+the run's distance steps as batch matching does (causal resampling: a step shows the
+frame at which it is reached).
 """
 
 from __future__ import annotations
@@ -41,11 +42,14 @@ from mspr_torch.matching import (
     ScaleDistances,
     ScaleEmbeddings,
     SequenceMatcher,
+    SpeedSearch,
     centring_mode,
     resample_by_distance,
 )
 from mspr_torch.matching.sequence import accumulation_dtype
+from mspr_torch.online.speed import StreamingSpeedSearch
 from mspr_torch.verification import CoarseToFine
+from mspr_torch.verification.coarse_to_fine import MultiScaleMatch
 from mspr_torch.verification.rules import overlaps
 
 log = logging.getLogger(__name__)
@@ -67,7 +71,7 @@ class StepResult:
         scales: window lengths that verified this answer, smallest first.
         agreeing_scales: those whose own best window overlaps the answer's fine window.
         speed: the speed the answer was matched at (reference frames per query frame;
-            1.0: streaming matches at equal speed), None without an answer.
+            0 where a stop is held; 1.0 without speed search), None without an answer.
     """
 
     frame: int
@@ -99,6 +103,11 @@ class Localiser:
             distance steps (with ``step_m``); None: frames as they are.
         step_m: the distance step (the run's ``pipeline.resample_step_m``, "auto": the
             reference's median step); every :meth:`step` then needs ``odometry=``.
+        speed_search: the speed hypotheses tried on frames matched as they come (the
+            run's ``speed_search``; :mod:`mspr_torch.online.speed`); None, or
+            ``when="never"``: equal speed. Not with distance steps.
+        stop_frames: frames a held stop may add inside the longest window under speed
+            search (the rows of that many more frames are kept).
     """
 
     def __init__(
@@ -116,6 +125,8 @@ class Localiser:
         frame_shape: tuple[int, int, int] | None = None,
         reference_distance_m: np.ndarray | None = None,
         step_m: float | str | None = None,
+        speed_search: SpeedSearch | None = None,
+        stop_frames: int = 256,
     ) -> None:
         if verifier.matcher.anchor != "end" or verifier.matcher.stride != 1:
             raise ValueError(
@@ -136,6 +147,7 @@ class Localiser:
         self.threshold = None if threshold is None else float(threshold)
         self.frame_shape = None if frame_shape is None else tuple(int(v) for v in frame_shape)
         reference = reference.float().to(self.device)
+        raw_reference = reference  # stops are found on the features as extracted
         self.centring = centring
         ref_mean = reference.mean(0)
         self._ref_mean = ref_mean if centring == "causal" else None
@@ -177,13 +189,21 @@ class Localiser:
             ]
         self._centre = RunningCentring(torch.zeros_like(ref_mean), warmup_frames) if centring == "causal" else None
         self.history = max(self.sizes)
+        self._speed = None
+        if speed_search is not None and speed_search.when != "never":
+            if step_m is not None:
+                raise ValueError("speed search is streamed on frames matched as they come, not on distance "
+                                 "steps (distance resampling already matches the query's speed)")
+            self.history = max(self.history, StreamingSpeedSearch.history_needed(speed_search, self.sizes,
+                                                                                  stop_frames))
+            self._speed = StreamingSpeedSearch(speed_search, verifier, self.sizes, raw_reference.cpu(), self.history)
         self.reset()
 
     # ------------------------------------------------------------------ loading
     @classmethod
     def from_checkpoint(
         cls, run: str | Path, *, device: str | torch.device = "auto", threshold: float | None = None,
-        strict_frame_shape: bool = True, distance_steps: bool = False,
+        strict_frame_shape: bool = True, distance_steps: bool = False, speed_search: bool | None = None,
     ) -> Localiser:
         """The localiser of a ``train.py`` run (its directory or its ``heads.ckpt``).
 
@@ -196,6 +216,11 @@ class Localiser:
             distance_steps: match on distance steps of the run's
                 ``pipeline.resample_step_m`` (the reference must have had distance);
                 every step then takes ``odometry=``. False: frames as they come.
+            speed_search: on frames as they come, try the run's speed hypotheses
+                (``speed_search``). None: as the run would, with the reference's length
+                standing in for the drive's, which a stream cannot know ("auto": when
+                ``min_speed`` x R >= ``min_windows`` x S_max; "never": off); True: on;
+                False: equal speed. Never with ``distance_steps``.
         """
         from mspr_torch.pipeline.checkpoints import checkpoint_file, pca_from_state, run_state
         from mspr_torch.pipeline.stages import resolve_device
@@ -236,12 +261,13 @@ class Localiser:
                     f"had odometry or positions, pipeline.resample_step_m={step_m})"
                 )
             ref_dist = ref_dist.numpy()
+        search = _speed_search(cfg, speed_search, distance_steps, reference.shape[0], max(int(x.size) for x in ckpt.bank.scales))
         return cls(
             backbone=backbone, pca=pca, bank=ckpt.bank, reference=reference, verifier=verifier,
             centring=mode, warmup_frames=float(cfg.pipeline.get("centring_warmup_frames", 0.0)),
             device=resolve_device(str(device)), threshold=threshold,
             frame_shape=None if shape is None else tuple(shape),
-            reference_distance_m=ref_dist, step_m=step_m,
+            reference_distance_m=ref_dist, step_m=step_m, speed_search=search,
         )
 
     # ------------------------------------------------------------------ state
@@ -254,6 +280,8 @@ class Localiser:
         self._last: StepResult | None = None
         if self._centre is not None:
             self._centre.reset()
+        if self._speed is not None:
+            self._speed.reset()
         acc = accumulation_dtype(torch.float32)
         # Per scale, (M, 2 H, R) distance rows: each frame's row is written at slot t % H
         # and t % H + H, so the last H frames, oldest first, are always one contiguous view.
@@ -295,6 +323,7 @@ class Localiser:
         if not bool(torch.isfinite(feature).all()):
             raise ValueError(f"query frame {self.frame}: features hold NaN or inf")
         x = feature.float().to(self.device)
+        raw = x
         if self._centre is not None:
             x = self._centre.step(x - self._ref_mean)
         t = self.frame
@@ -314,7 +343,11 @@ class Localiser:
                 for rows, row in zip(self._rows, rows_of):
                     rows[:, slot : slot + 1] = row
                     rows[:, slot + self.history : slot + self.history + 1] = row
-            self._last = self._verify(t, self._steps - 1, slot)
+            if self._speed is not None:
+                a = self._speed.step(raw, self._rows)
+                self._last = self._result(t, a.index, a.cost, a.verified, a.speed)
+            else:
+                self._last = self._verify(t, self._steps - 1, slot)
             return self._last
 
     def _new_steps(self, t: int, odometry: float) -> int:
@@ -339,8 +372,11 @@ class Localiser:
         end = slot + self.history + 1  # one past the newest row's upper copy
         scales = [ScaleDistances(s, rows[:, end - n : end]) for s, rows in fits]
         result = self.verifier(scales, hierarchy_sizes=self.sizes, last_window_only=True)
-        index, cost = int(result.match.index[-1]), float(result.match.cost[-1])
-        if index < 0:
+        return self._result(t, int(result.match.index[-1]), float(result.match.cost[-1]), result, 1.0)
+
+    def _result(self, t: int, index: int, cost: float, result: MultiScaleMatch | None, speed: float) -> StepResult:
+        """The StepResult of the answer ``index`` (-1: none) verified by ``result``."""
+        if index < 0 or result is None:
             return StepResult(t, None, cost, False, -1, (), (), None)
         # scales that verified the last window: those whose own hypothesis exists
         used = [p for p in result.per_scale if int(p.ref_start[-1]) >= 0]
@@ -355,7 +391,7 @@ class Localiser:
         if self._ref_steps is not None:  # a reference step -> the reference frame shown at it
             index = int(self._ref_steps.frames[index])
         return StepResult(
-            t, index if accepted else None, cost, accepted, index, tuple(p.size for p in used), agree, 1.0,
+            t, index if accepted else None, cost, accepted, index, tuple(p.size for p in used), agree, float(speed),
         )
 
     @staticmethod
@@ -382,3 +418,25 @@ class Localiser:
                 f"strict_frame_shape=False to let the backbone resize any image"
             )
         return image
+
+
+def _speed_search(cfg, wanted: bool | None, distance_steps: bool, n_reference: int, longest: int) -> SpeedSearch | None:
+    """The run's speed search for a stream, or None (equal speed); see :meth:`Localiser.from_checkpoint`."""
+    node = OmegaConf.select(cfg, "speed_search")
+    if wanted is False or (wanted is None and (node is None or distance_steps)):
+        return None
+    if distance_steps:
+        raise ValueError("speed_search=True needs frames as they come (distance_steps=False): distance "
+                         "resampling already matches the query's speed")
+    search = instantiate(node) if node is not None else SpeedSearch()
+    if wanted is None:
+        if search.when == "never":
+            return None
+        if search.when == "auto" and not search.active(False, n_reference, longest):
+            log.info("speed search off: the reference's %d frames are too few for speeds down to %.2f with "
+                     "%d-frame windows (speed_search.min_windows=%g)", n_reference, min(search.speeds),
+                     longest, search.min_windows)
+            return None
+    elif search.when == "never":
+        search.when = "always"
+    return search

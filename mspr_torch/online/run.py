@@ -41,7 +41,8 @@ def localise(cfg: DictConfig) -> Path | None:
         odometry = read_odometry_csv(cfg.odometry, source.count)
     loc = Localiser.from_checkpoint(cfg.checkpoint, device=str(cfg.device), threshold=cfg.get("threshold"),
                                     strict_frame_shape=bool(cfg.strict_frame_shape),
-                                    distance_steps=odometry is not None)
+                                    distance_steps=odometry is not None,
+                                    speed_search=cfg.get("speed_search"))
     log.info("localising %s %s (%s frames) against %d reference frames", source.kind, source.path,
              source.count if source.count is not None else "?", loc.n_reference_frames)
     out = None if cfg.get("out") in (None, "") else Path(cfg.out)

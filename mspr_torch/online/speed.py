@@ -1,0 +1,293 @@
+"""Speed search frame by frame: the batch stages of matching without distance, streamed.
+
+Without distance, batch multi-scale matching (:mod:`mspr_torch.methods.speed_stages`)
+verifies the query under every constant speed of the grid, holds the query's stops where
+the grid's answers place them, and verifies it again along the speed profile the grid
+traces (a causal running median) and around it; each frame keeps the most confident
+answer. Every piece is causal: a frame's answer depends on the frames up to it only.
+:class:`StreamingSpeedSearch` keeps, per hypothesis, the pseudo-distance of every frame
+seen (the query resampled to one step per reference frame, as
+:func:`~mspr_torch.matching.resample_by_distance` does with ``causal=True``), and for
+each new frame verifies, under each hypothesis, only the window that ends at the last
+step the frame has reached, with the batch verifier. Its answers are the batch answers
+frame by frame (``tests/online/test_speed_stream.py``).
+
+The one thing batch matching knows that a stream does not is the query's length: with
+``speed_search.when=auto`` batch runs skip the search on routes too short for the slowest
+hypothesis (``min_windows``); a stream searches from the first frame.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections import deque
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from mspr_torch.match import Match
+from mspr_torch.matching import ScaleDistances, SpeedSearch, best_per_frame, interpolated_speed
+from mspr_torch.matching.stationary import stationary_frames
+from mspr_torch.verification import CoarseToFine
+from mspr_torch.verification.coarse_to_fine import MultiScaleMatch
+
+log = logging.getLogger(__name__)
+
+#: A frame within this of a step has reached it (``resample_by_distance(causal=True)`` at a 1-frame step).
+STEP_TOLERANCE = 1e-9
+
+
+class PseudoDistance:
+    """One hypothesis's pseudo-distance of each query frame, in reference frames, grown frame by frame."""
+
+    def __init__(self) -> None:
+        self._d = np.zeros(1024, dtype=np.float64)
+        self.n = 0
+
+    def append(self, value: float) -> None:
+        if self.n == self._d.size:
+            self._d = np.concatenate([self._d, np.zeros_like(self._d)])
+        self._d[self.n] = value
+        self.n += 1
+
+    def last(self) -> float:
+        return float(self._d[self.n - 1])
+
+    def step_of(self, frame: int) -> int:
+        """The last step frame ``frame`` has reached."""
+        return int(math.floor(self._d[frame] + STEP_TOLERANCE))
+
+    def shown(self, lo: int, hi: int) -> np.ndarray:
+        """(hi - lo + 1,) the frame shown at each step lo..hi: the first that reaches it."""
+        return np.searchsorted(self._d[: self.n], np.arange(lo, hi + 1, dtype=np.float64) - STEP_TOLERANCE, "left")
+
+
+@dataclass
+class StreamAnswer:
+    """One frame's answer: reference frame (-1: none), cost (+inf: none), speed (NaN: none)
+    and the verification that gave it (None: none)."""
+
+    index: int
+    cost: float
+    speed: float
+    verified: MultiScaleMatch | None
+
+
+@dataclass
+class _Hypothesis:
+    """A speed hypothesis of one stage: its pseudo-distances and the last window it verified."""
+
+    distance: PseudoDistance
+    speed_at: object  # frame -> reported speed (reference frames per query frame)
+    cached_step: int = -1
+    cached: StreamAnswer | None = None
+
+
+NO_ANSWER = StreamAnswer(-1, math.inf, math.nan, None)
+
+
+class StreamingSpeedSearch:
+    """The grid, held stops and the speed profile of batch multi-scale matching, one frame at a time.
+
+    Args:
+        search: the run's speed search (``profile="grid"``; the alignment is not streamed).
+        verifier: the run's CoarseToFine (end-anchored windows, stride 1).
+        sizes: the window lengths of the hierarchy, smallest first.
+        reference: (R, P) the reference's PCA features as extracted (for its stops).
+        history: frames of distance rows the caller keeps (a window older than that is
+            verified with the steps still held, and a warning is logged once).
+    """
+
+    def __init__(
+        self, search: SpeedSearch, verifier: CoarseToFine, sizes: Sequence[int], reference: torch.Tensor,
+        history: int,
+    ) -> None:
+        if search.profile != "grid":
+            raise ValueError(f"streaming speed search follows the grid's profile; speed_search.profile="
+                             f"{search.profile!r} (the monotone alignment) is not streamed")
+        self.search = search
+        self.verifier = verifier
+        self.sizes = sorted(int(s) for s in sizes)
+        self.history = int(history)
+        self.speeds = search.speeds
+        self.factors = search.refine_factors
+        self.profile_frames = search.profile_frames
+        self._ref_near_stop = None
+        if search.profile_frames and search.stationary_ratio > 0:
+            ref_still = stationary_frames(reference, search.stationary_ratio, search.stationary_window)
+            margin = 10  # as stops_to_hold's default
+            self._ref_near_stop = torch.nn.functional.max_pool1d(
+                ref_still.float()[None, None], 2 * margin + 1, 1, margin)[0, 0] > 0
+        self.reset()
+
+    @staticmethod
+    def history_needed(search: SpeedSearch, sizes: Sequence[int], stop_frames: int) -> int:
+        """Frames of rows a window may reach back: the longest window at the slowest speed tried,
+        plus ``stop_frames`` held inside it."""
+        slowest = min(search.speeds) * min(search.refine_factors)
+        return int(math.ceil(max(sizes) / slowest)) + 2 + int(stop_frames)
+
+    def reset(self) -> None:
+        """Forget the query seen so far."""
+        self.frame = 0
+        self._prev_raw: torch.Tensor | None = None
+        self._moving: deque[float] = deque(maxlen=self.search.stationary_window)
+        self._still_prev = False
+        self._stop_start = -1
+        self._stop_held = False
+        self.held: list[bool] = []
+        self.any_held = False
+        self.grid_answers: list[int] = []
+        self._grid = [_Hypothesis(PseudoDistance(), lambda f, v=v: v) for v in self.speeds]
+        self._held_grid = [_Hypothesis(PseudoDistance(), self._held_speed(v)) for v in self.speeds]
+        self._kept_log: list[float] = []  # log speed estimate of every frame not held
+        self.profile: list[float] = []  # the speed profile, per frame (empty until the first estimate)
+        self._pending = 0  # frames before the first estimate (their profile is the first one)
+        self._candidates = [_Hypothesis(PseudoDistance(), self._candidate_speed(f)) for f in self.factors]
+        self._warned = False
+
+    def _held_speed(self, v: float):
+        return lambda f: 0.0 if self.held[f] else v
+
+    def _candidate_speed(self, factor: float):
+        return lambda f: 0.0 if self.held[f] else self.profile[f] * factor
+
+    # ------------------------------------------------------------------ one frame
+    def step(self, raw: torch.Tensor, rows: Sequence[torch.Tensor]) -> StreamAnswer:
+        """The answer for the next query frame.
+
+        Args:
+            raw: (P,) the frame's PCA features as extracted (for its stops).
+            rows: per scale (M, >= H, R) distance rows, frame g at row g % H (H: ``history``),
+                this frame's included.
+        """
+        f = self.frame
+        self.frame += 1
+        held = self._held_now(f, raw)
+        self.held.append(held)
+        self.any_held = self.any_held or held
+        for hyp, v in zip(self._grid, self.speeds):
+            hyp.distance.append(f * v)  # query_steps: arange(Q) * v
+        for hyp, v in zip(self._held_grid, self.speeds):
+            hyp.distance.append(0.0 if f == 0 else hyp.distance.last() + (0.0 if held else v))
+        grid, grid_matches = self._stage(self._grid, f, rows)
+        self.grid_answers.append(grid.index)
+        if not self.profile_frames:
+            return grid
+        stage, matches = (self._stage(self._held_grid, f, rows) if self.any_held else (grid, grid_matches))
+        self._update_profile(f, matches, held)
+        if self._pending:  # no estimate yet: nothing to resample along
+            return NO_ANSWER if not self.search.keep_grid else stage
+        for hyp, factor in zip(self._candidates, self.factors):
+            while hyp.distance.n <= f:
+                g = hyp.distance.n
+                move = 0.0 if (g == 0 or self.held[g]) else self.profile[g - 1] * factor
+                hyp.distance.append(0.0 if g == 0 else hyp.distance.last() + move)
+        answer, _ = self._stage(self._candidates, f, rows)
+        if self.search.keep_grid:
+            answer = _best([answer, stage])
+        return answer
+
+    def _held_now(self, f: int, raw: torch.Tensor) -> bool:
+        """Whether frame f is held still (stationary_frames, then stops_to_hold, causally)."""
+        x = raw.detach().double().cpu()
+        still = False
+        if self._prev_raw is not None:
+            d = float((x - self._prev_raw).pow(2).sum())
+            still = d == 0.0 or (bool(self._moving) and d <= self.search.stationary_ratio * float(np.median(self._moving)))
+            if not still:
+                self._moving.append(d)
+        self._prev_raw = x
+        if self._ref_near_stop is None:
+            return False
+        if not still:
+            self._still_prev = False
+            return False
+        if not self._still_prev:  # a stop starts: its first frame moves on
+            self._still_prev, self._stop_start, self._stop_held = True, f, False
+            return False
+        if f == self._stop_start + 1:  # two in a row: placed by the grid's answers before it
+            lookback = 10  # as stops_to_hold's default
+            places = torch.tensor(self.grid_answers[max(0, self._stop_start - lookback) : self._stop_start],
+                                  dtype=torch.long)
+            places = places[places >= 0]
+            self._stop_held = bool(places.numel()) and not bool(self._ref_near_stop[places].any())
+        return self._stop_held
+
+    def _update_profile(self, f: int, matches: list[Match], held: bool) -> None:
+        """Append frame f's value of the speed profile (speed_profile(est, W, skip=held))."""
+        estimate = interpolated_speed(matches, list(self.speeds))  # (1,)
+        if held:
+            if self.profile:
+                self.profile.append(self.profile[-1])
+            else:
+                self._pending += 1
+            return
+        self._kept_log.append(float(torch.log(estimate.double())[0]))
+        vals = torch.tensor(self._kept_log[-self.profile_frames :], dtype=torch.float64)
+        vals = vals[torch.isfinite(vals)]
+        if not vals.numel():
+            if self.profile:
+                raise RuntimeError("speed profile lost its estimate")  # batch would resample along NaN
+            self._pending += 1
+            return
+        value = float(torch.exp(vals.median()))
+        if not self.profile:  # frames before the first estimate take it
+            self.profile.extend([value] * self._pending)
+            self._pending = 0
+        self.profile.append(value)
+
+    def _stage(self, hyps: list[_Hypothesis], f: int, rows: Sequence[torch.Tensor]) -> tuple[StreamAnswer, list[Match]]:
+        """Every hypothesis's answer at frame f, and the most confident."""
+        answers = [self._verify(h, f, hyps, rows) for h in hyps]
+        return _best(answers), [_as_match(a) for a in answers]
+
+    def _common_scales(self, hyps: list[_Hypothesis], frame: int) -> int:
+        """common_scale_counts at one frame: the scales that fit under every hypothesis of the stage."""
+        return min(sum(1 for s in self.sizes if h.distance.step_of(frame) - (s - 1) >= 0) for h in hyps)
+
+    def _verify(self, hyp: _Hypothesis, f: int, stage: list[_Hypothesis], rows: Sequence[torch.Tensor]) -> StreamAnswer:
+        k = hyp.distance.step_of(f)
+        if k == hyp.cached_step and hyp.cached is not None:  # no new step: the same window
+            a = hyp.cached
+            return StreamAnswer(a.index, a.cost, hyp.speed_at(f) if a.index >= 0 else math.nan, a.verified)
+        n = min(k + 1, self.sizes[-1])
+        if n < self.sizes[0]:
+            return NO_ANSWER
+        frames = hyp.distance.shown(k - n + 1, k)
+        if f - int(frames[0]) >= self.history:
+            keep = f - frames < self.history
+            if not self._warned:
+                log.warning("a window reaches back %d frames, beyond the %d kept; it is verified with the "
+                            "steps still held", f - int(frames[0]), self.history)
+                self._warned = True
+            frames = frames[keep]
+            n = frames.size
+            if n < self.sizes[0]:
+                return NO_ANSWER
+        cap = self._common_scales(stage, int(frames[-1]))
+        dev = rows[0].device
+        slots = torch.as_tensor(frames % self.history, dtype=torch.long, device=dev)
+        scales = [ScaleDistances(s, r, slots) for s, r in zip(self.sizes, rows) if s <= n]
+        result = self.verifier(scales, hierarchy_sizes=self.sizes, last_window_only=True,
+                               max_scales=torch.full((n,), cap, dtype=torch.long, device=dev))
+        index, cost = int(result.match.index[-1]), float(result.match.cost[-1])
+        answer = (StreamAnswer(index, cost, math.nan, result) if index >= 0
+                  else StreamAnswer(-1, cost, math.nan, None))
+        hyp.cached_step, hyp.cached = k, answer
+        return StreamAnswer(index, cost, hyp.speed_at(f) if index >= 0 else math.nan, answer.verified)
+
+
+def _as_match(a: StreamAnswer) -> Match:
+    """A one-frame Match of an answer (for the batch's per-frame functions)."""
+    speed = torch.tensor([a.speed], dtype=torch.float64)
+    return Match(torch.tensor([a.index]), torch.tensor([a.cost]), None, speed)
+
+
+def _best(answers: list[StreamAnswer]) -> StreamAnswer:
+    """best_per_frame of one frame: the lowest cost, the first on ties."""
+    _, winner = best_per_frame([_as_match(a) for a in answers])
+    return answers[int(winner[0])]

@@ -1,0 +1,111 @@
+"""The streaming Localiser under speed hypotheses gives the batch pipeline's answers, frame by frame.
+
+Batch: :func:`build_inputs` without distance resampling, with the default
+:class:`SpeedSearch` (the grid of 17 constant speeds, stops held where the grid's answers
+place them, the 144-frame speed profile and x0.96..1.04 around it) and the default
+:class:`MultiScale`. Streaming: one :meth:`Localiser.step_features` per query frame. The
+query is the demo route's (driven at 0.7-1.3x the reference's speed) with a 30-frame stop
+added. Measured: the answers are equal on every frame, the confidences to 5e-7; the
+reported speeds agree to 1e-5 on most frames but by up to 0.04-0.06 on a few, where
+float32 rounding of the costs moves the parabola that interpolates between grid speeds
+(the streaming rows come from one-row products); equal answers are asserted on all
+frames, so a rounding that flipped a step would show.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from omegaconf import OmegaConf
+
+from mspr_torch.data.synthetic import load_synthetic
+from mspr_torch.data.variants import speed_variant, variant_frames
+from mspr_torch.features.extract import extract_features
+from mspr_torch.features.pca import PCA
+from mspr_torch.features.pixels import PixelsBackbone
+from mspr_torch.heads import HeadBank
+from mspr_torch.matching import SequenceMatcher, SpeedSearch
+from mspr_torch.methods import MultiScale, build_inputs
+from mspr_torch.online import Localiser
+from mspr_torch.online.localiser import _speed_search
+from mspr_torch.scales import Scale
+from mspr_torch.verification import CoarseToFine
+
+WARMUP = 20.0
+SIZES = (4, 8, 16)
+
+
+@pytest.fixture(scope="module")
+def parts():
+    pair = load_synthetic(n_frames=300, image_size=(32, 48), seed=1)
+    backbone = PixelsBackbone(image_size=(16, 24))
+    ref_raw = extract_features(pair.reference, backbone, progress=False)
+    pca = PCA(n_components=12).fit(ref_raw.double()).float()
+    reference, query = pca(ref_raw), pca(extract_features(pair.query, backbone, progress=False))
+    params = {"stop_frames": 30, "at_frame": 150}
+    variant = speed_variant(pair, "stop", drop_distance=True, **params)
+    query = query[torch.as_tensor(variant_frames(len(pair.query), "stop", **params))]
+    bank = HeadBank([Scale(size=s, offsets=2) for s in SIZES], in_dim=12)
+    with torch.no_grad():
+        bank.L.add_(0.2 * torch.randn(bank.L.shape, generator=torch.Generator().manual_seed(1)))
+    return variant, backbone, pca, reference, query, bank
+
+
+def test_streamed_speed_search_equals_batch(parts):
+    variant, backbone, pca, reference, query, bank = parts
+    matcher, search = SequenceMatcher(), SpeedSearch()
+    inputs = build_inputs(variant, reference, query, bank, matcher, torch.device("cpu"), centring="causal",
+                          centring_warmup_frames=WARMUP, resample_step_m=None, speed_search=search)
+    assert inputs.speed_search and inputs.stationary is not None
+    match = MultiScale(verifier=CoarseToFine).run("multi_scale", inputs).results[0].match
+    loc = Localiser(backbone=backbone, pca=pca, bank=bank, reference=reference,
+                    verifier=CoarseToFine(matcher=matcher), warmup_frames=WARMUP, speed_search=search)
+    results = [loc.step_features(query[i]) for i in range(len(query))]
+    assert sum(loc._speed.held) >= 20  # the stop is held, as in batch (speed 0 there)
+    index = torch.tensor([r.candidate for r in results])
+    differ = torch.nonzero(index != match.index).flatten()
+    assert differ.numel() == 0, f"answers differ at frames {differ[:10].tolist()}"
+    cost = torch.tensor([r.confidence for r in results], dtype=torch.float64)
+    finite = torch.isfinite(match.cost)
+    assert torch.equal(torch.isfinite(cost), finite) and finite.sum() > len(results) // 2
+    torch.testing.assert_close(cost[finite], match.cost[finite].double(), rtol=1e-4, atol=1e-4)
+    speed = torch.tensor([np.nan if r.speed is None else r.speed for r in results], dtype=torch.float64)
+    known = torch.isfinite(match.speed)
+    assert torch.equal(torch.isfinite(speed), known)
+    gap = (speed[known] - match.speed[known]).abs()
+    assert float(gap.median()) < 1e-4 and float(gap.max()) < 0.1
+    assert bool((speed[known & (match.speed == 0)] == 0).all()) and int((match.speed == 0).sum()) >= 20
+    # the speeds reported vary about the demo query's 0.7-1.3x, not pinned at 1
+    lo, mid, hi = np.quantile(speed[known & (speed > 0)].numpy(), [0.05, 0.5, 0.95])
+    assert 0.8 < mid < 1.25 and hi - lo > 0.15
+    # a new traverse starts from nothing
+    loc.reset()
+    again = [loc.step_features(query[i]) for i in range(40)]
+    assert [r.candidate for r in again] == [r.candidate for r in results[:40]]
+
+
+def test_speed_search_choice_of_a_stream():
+    cfg = OmegaConf.create({"speed_search": {"_target_": "mspr_torch.matching.SpeedSearch", "when": "auto"}})
+    # auto: the reference's length stands in for the drive's (0.5 x R >= 4 x 96 from R = 768)
+    assert _speed_search(cfg, None, False, 800, 96) is not None
+    assert _speed_search(cfg, None, False, 700, 96) is None
+    assert _speed_search(cfg, None, True, 800, 96) is None  # distance steps: resampling matches speed
+    assert _speed_search(cfg, False, False, 800, 96) is None
+    forced = _speed_search(OmegaConf.create({"speed_search": {**cfg.speed_search, "when": "never"}}),
+                           True, False, 100, 96)
+    assert forced is not None and forced.when == "always"
+    assert _speed_search(OmegaConf.create({}), None, False, 800, 96) is None  # a run from before speed search
+    with pytest.raises(ValueError, match="distance_steps=False"):
+        _speed_search(cfg, True, True, 800, 96)
+
+
+def test_streamed_speed_search_refuses_distance_steps_and_the_alignment(parts):
+    variant, backbone, pca, reference, _, bank = parts
+    dist = np.arange(reference.shape[0], dtype=np.float64)
+    with pytest.raises(ValueError, match="not on distance steps"):
+        Localiser(backbone=backbone, pca=pca, bank=bank, reference=reference, verifier=CoarseToFine(),
+                  reference_distance_m=dist, step_m=1.0, speed_search=SpeedSearch())
+    with pytest.raises(ValueError, match="not streamed"):
+        Localiser(backbone=backbone, pca=pca, bank=bank, reference=reference, verifier=CoarseToFine(),
+                  speed_search=SpeedSearch(profile="alignment"))
