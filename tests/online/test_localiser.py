@@ -30,7 +30,7 @@ from mspr_torch.scales import Scale
 from mspr_torch.training import load_head_checkpoint
 from mspr_torch.verification import CoarseToFine
 import mspr_torch.pipeline as pipeline
-from tests.helpers import FAST, compose_config
+from tests.helpers import FAST, compose_config, pixel_demo_parts
 
 WARMUP = 20.0
 
@@ -208,16 +208,7 @@ def test_one_window_diagonal_sums_equal_sequence_cost():
 def test_streaming_on_distance_steps_equals_batch_with_odometry():
     # the demo route's query drives at 0.7-1.3x with a drifting odometer: batch matching
     # resamples both traverses by distance; streaming gets the odometry frame by frame
-    from mspr_torch.data.synthetic import load_synthetic
-
-    pair = load_synthetic(n_frames=220, image_size=(32, 48), seed=1)
-    backbone = PixelsBackbone(image_size=(16, 24))
-    ref_raw = extract_features(pair.reference, backbone, progress=False)
-    pca = PCA(n_components=12).fit(ref_raw.double()).float()
-    reference, query = pca(ref_raw), pca(extract_features(pair.query, backbone, progress=False))
-    bank = HeadBank([Scale(size=s, offsets=2) for s in (4, 8, 16)], in_dim=12)
-    with torch.no_grad():
-        bank.L.add_(0.2 * torch.randn(bank.L.shape, generator=torch.Generator().manual_seed(1)))
+    pair, backbone, pca, reference, query, bank = pixel_demo_parts(220)
     matcher = SequenceMatcher()
     inputs = build_inputs(pair, reference, query, bank, matcher, torch.device("cpu"), centring="causal",
                           centring_warmup_frames=WARMUP, resample_step_m="auto", speed_search=None)

@@ -19,36 +19,23 @@ import pytest
 import torch
 from omegaconf import OmegaConf
 
-from mspr_torch.data.synthetic import load_synthetic
 from mspr_torch.data.variants import speed_variant, variant_frames
-from mspr_torch.features.extract import extract_features
-from mspr_torch.features.pca import PCA
-from mspr_torch.features.pixels import PixelsBackbone
-from mspr_torch.heads import HeadBank
 from mspr_torch.matching import SequenceMatcher, SpeedSearch
 from mspr_torch.methods import MultiScale, build_inputs
 from mspr_torch.online import Localiser
 from mspr_torch.online.localiser import _speed_search
-from mspr_torch.scales import Scale
 from mspr_torch.verification import CoarseToFine
+from tests.helpers import pixel_demo_parts
 
 WARMUP = 20.0
-SIZES = (4, 8, 16)
 
 
 @pytest.fixture(scope="module")
 def parts():
-    pair = load_synthetic(n_frames=300, image_size=(32, 48), seed=1)
-    backbone = PixelsBackbone(image_size=(16, 24))
-    ref_raw = extract_features(pair.reference, backbone, progress=False)
-    pca = PCA(n_components=12).fit(ref_raw.double()).float()
-    reference, query = pca(ref_raw), pca(extract_features(pair.query, backbone, progress=False))
+    pair, backbone, pca, reference, query, bank = pixel_demo_parts(300)
     params = {"stop_frames": 30, "at_frame": 150}
     variant = speed_variant(pair, "stop", drop_distance=True, **params)
     query = query[torch.as_tensor(variant_frames(len(pair.query), "stop", **params))]
-    bank = HeadBank([Scale(size=s, offsets=2) for s in SIZES], in_dim=12)
-    with torch.no_grad():
-        bank.L.add_(0.2 * torch.randn(bank.L.shape, generator=torch.Generator().manual_seed(1)))
     return variant, backbone, pca, reference, query, bank
 
 
