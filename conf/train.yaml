@@ -55,6 +55,11 @@ speed_search:
   # profile (the most confident stays). Paid on nordland_dev with a 48-frame profile, not
   # with 144; hurts on the tests' synthetic walk (README "Speed"); false: the profile's alone.
   keep_grid: false
+  # Multi-scale methods: where the profile's largest and smallest speeds over the last
+  # changing_frames differ by more than this ratio (the speed is changing, and a running
+  # median lags it), each frame's best grid answer competes with the profile's. null: off.
+  changing_ratio: 1.15
+  changing_frames: 150
   # Multi-scale methods: the speed profile from a causal monotone alignment of the finest
   # scale's frames (alignment), or from each frame's best grid speed (grid, as above).
   profile: grid

@@ -13,7 +13,8 @@ profile). The best single window with the same search: 0.266 / 0.784 on the stop
 0.150 / 0.813 at 1.33x. (With the earlier 48-frame profile: equal 0.797 / 0.866, held
 0.800 / 0.868, 1.33x 0.776 / 0.847: on this Euclidean sub-route the longer profile is
 worse.) The floors leave about 0.03 for other BLAS roundings; the stop must stay within
-0.02 of equal speed (its frames are the equal-speed query's plus 20 repeats).
+0.02 of equal speed (its frames are the equal-speed query's plus 20 repeats). The smooth
+0.7-1.4x profile is measured in its own test.
 """
 
 from __future__ import annotations
@@ -84,3 +85,14 @@ def test_nordland_stop_and_constant_speed(checkpoint, tmp_path):
         best = figures["single_scale_best"]
         assert figures["multi_scale"][0] >= best[0] and figures["multi_scale"][1] >= best[1]
     assert fast["multi_scale"][0] >= 0.69 and fast["multi_scale"][1] >= 0.79
+
+
+@pytest.mark.slow
+def test_nordland_smooth_speed_profile(checkpoint, tmp_path):
+    smooth = {"kind": "smooth", "speed_lo": 0.7, "speed_hi": 1.4, "period_frames": 300}
+    gated = _evaluate(checkpoint, tmp_path, "gated", smooth)
+    median_only = _evaluate(checkpoint, tmp_path, "median_only", smooth, "speed_search.changing_ratio=null")
+    # Measured (R@100P / AUC of multi_scale): along the running median alone 0.031 / 0.114;
+    # with the grid competing where the profile changes (the default) 0.007 / 0.522; the best
+    # single window 0.012 / 0.578 (the floor is not met on this profile). R@100P stays near 0.
+    assert gated["multi_scale"][1] >= 0.48 and gated["multi_scale"][1] >= median_only["multi_scale"][1] + 0.3

@@ -31,6 +31,7 @@ from mspr_torch.matching.speeds import (
     interpolated_speed,
     query_steps,
     query_steps_along,
+    speed_changing,
     speed_profile,
     steps_to_frames,
 )
@@ -63,6 +64,7 @@ __all__ = [
     "served_frames",
     "sliding_zscore",
     "speed_offsets",
+    "speed_changing",
     "speed_profile",
     "steps_to_frames",
     "zscore_rows",

@@ -86,6 +86,14 @@ class SpeedSearch:
             still holds the constant speed that fits. Off by default: it pays on
             nordland_dev but lets in the grid's confident near misses where windows under
             a wrong speed still fit (the synthetic walk of the tests; ``docs/design.md``).
+        changing_ratio: with a profile, where the profile's largest and smallest speeds
+            over the last ``changing_frames`` frames differ by more than this ratio, the
+            speed is changing: there each frame's best grid answer competes with the
+            profile's (as ``keep_grid`` everywhere). A running median lags a changing
+            speed, and windows resampled along it are bent; the grid's constant
+            hypotheses fit the windows' own mean speed. Not before the profile's median
+            has filled its window (``profile_frames``). None: off.
+        changing_frames: frames of that range (causal).
     """
 
     def __init__(
@@ -105,6 +113,8 @@ class SpeedSearch:
         stationary_ratio: float = 0.02,
         stationary_window: int = 200,
         keep_grid: bool = False,
+        changing_ratio: float | None = 1.15,
+        changing_frames: int = 150,
     ) -> None:
         if when not in WHEN:
             raise ValueError(f"speed_search.when must be one of {WHEN}, got {when!r}")
@@ -150,6 +160,12 @@ class SpeedSearch:
         if not isinstance(keep_grid, bool):
             raise ValueError(f"speed_search.keep_grid must be true or false, got {keep_grid!r}")
         self.keep_grid = keep_grid
+        if changing_ratio is not None and not (changing_ratio >= 1 and math.isfinite(changing_ratio)):
+            raise ValueError(f"speed_search.changing_ratio must be a ratio >= 1 or null, got {changing_ratio!r}")
+        if not (isinstance(changing_frames, int) and changing_frames >= 1):
+            raise ValueError(f"speed_search.changing_frames must be an int >= 1, got {changing_frames!r}")
+        self.changing_ratio = None if changing_ratio is None else float(changing_ratio)
+        self.changing_frames = changing_frames
 
     @property
     def speeds(self) -> tuple[float, ...]:
@@ -366,6 +382,34 @@ def speed_profile(speed: torch.Tensor, window: int, skip: torch.Tensor | None = 
         return torch.ones(n, dtype=torch.float64)
     out[: int(torch.nonzero(known)[0])] = out[known][0]
     return torch.exp(out)
+
+
+def speed_changing(profile: torch.Tensor, ratio: float, window: int, settle: int = 0) -> torch.Tensor:
+    """Where a speed profile is changing: its range over the last ``window`` frames exceeds ``ratio``.
+
+    Args:
+        profile: (Q,) positive speeds (e.g. :func:`speed_profile`).
+        ratio: the largest over the smallest speed of the window (>= 1).
+        window: W frames, the frame itself and the W - 1 before it (causal).
+        settle: frames before this one are never changing and do not count in the range
+            (a running median moves while its window fills, whatever the speed).
+
+    Returns:
+        (Q,) bool.
+    """
+    v = profile.double().cpu()
+    if v.ndim != 1:
+        raise ValueError(f"profile must be a (Q,) tensor, got {tuple(v.shape)}")
+    out = torch.zeros(v.numel(), dtype=torch.bool)
+    settle = max(0, int(settle))
+    if v.numel() <= settle:
+        return out
+    s = v[settle:]
+    padded = torch.cat([s[:1].expand(window - 1), s])  # the first settled value before it: no range there
+    hi = torch.nn.functional.max_pool1d(padded[None, None], window, 1)[0, 0]
+    lo = -torch.nn.functional.max_pool1d(-padded[None, None], window, 1)[0, 0]
+    out[settle:] = hi > ratio * lo
+    return out
 
 
 def query_steps_along(speed: torch.Tensor, hold: torch.Tensor | None = None) -> ResampledTraverse:

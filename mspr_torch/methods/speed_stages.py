@@ -13,13 +13,13 @@ meets a speed change the same way.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import torch
 
 from mspr_torch.match import Match
-from mspr_torch.matching import best_per_frame, interpolated_speed, speed_profile
+from mspr_torch.matching import best_per_frame, interpolated_speed, speed_changing, speed_profile
 from mspr_torch.methods.inputs import MethodInputs, SpeedHypothesis
 
 #: ``hypotheses -> one result per hypothesis`` (the method's own verification).
@@ -64,7 +64,8 @@ def search_speeds(inputs: MethodInputs, embeddings: str, verify: Verify, frame_m
     when ``speed_search.profile_frames`` > 0, the speed profile the grid traces times
     each refinement factor (``profile=grid``), and/or the finest scale's monotone
     alignment's profile (``alignment``, ``both``), whose answers replace the grid's
-    (``keep_grid``: they compete frame by frame).
+    (``keep_grid``: they compete frame by frame; ``changing_ratio``: they compete where
+    the profile is changing).
 
     Args:
         inputs: the run's inputs.
@@ -79,7 +80,7 @@ def search_speeds(inputs: MethodInputs, embeddings: str, verify: Verify, frame_m
     source = inputs.speed.profile if inputs.speed_search and inputs.resampled is None else "grid"
     candidates: list[SpeedHypothesis] = []
     stage = None
-    grid = None
+    grid = compete = None
     if source in ("grid", "both"):
         stage = verify_stage(list(inputs.hypotheses(embeddings)), verify, frame_match, inputs)
         if inputs.speed_search and inputs.speed_profile_frames:
@@ -95,7 +96,11 @@ def search_speeds(inputs: MethodInputs, embeddings: str, verify: Verify, frame_m
             profile = speed_profile(estimate, inputs.speed_profile_frames, skip=hold)
             candidates += [inputs.along(embeddings, profile * f, hold) for f in inputs.refine_factors]
             if inputs.speed.keep_grid:
-                grid = stage
+                grid, compete = stage, None
+            elif inputs.speed.changing_ratio is not None and source == "grid":  # the alignment follows changes
+                compete = speed_changing(profile, inputs.speed.changing_ratio, inputs.speed.changing_frames,
+                                         settle=inputs.speed_profile_frames - 1)
+                grid = stage if bool(compete.any()) else None
     if source in ("alignment", "both"):
         # one visual odometer for all scales: the finest scale's frames aligned monotonically
         fine = inputs.scales(embeddings)[0]
@@ -105,8 +110,13 @@ def search_speeds(inputs: MethodInputs, embeddings: str, verify: Verify, frame_m
         return stage
     n_before = 0 if stage is None else stage.n_verified
     stage = verify_stage(candidates, verify, frame_match, inputs, n_before)
-    if grid is not None:  # the grid's own answers compete with the profile's
-        match, pick = best_per_frame([stage.match, grid.match])
+    if grid is not None:  # the grid's own answers compete with the profile's (where the speed changes)
+        rival = grid.match
+        if compete is not None:  # elsewhere the grid's answers cannot win
+            shut = torch.where(compete.to(rival.cost.device), rival.cost, torch.full_like(rival.cost, float("inf")))
+            rival = replace(rival, cost=shut)
+        both, pick = best_per_frame([stage.match, rival])
         winner = torch.where(pick == 0, stage.winner, grid.winner + len(stage.runs))
-        stage = SpeedStage(stage.runs + grid.runs, match, winner, stage.n_verified)
+        stage = SpeedStage(stage.runs + grid.runs, both, winner, stage.n_verified)
     return stage
+

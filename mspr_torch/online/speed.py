@@ -187,9 +187,17 @@ class StreamingSpeedSearch:
                 move = 0.0 if (g == 0 or self.held[g]) else self.profile[g - 1] * factor
                 hyp.distance.append(0.0 if g == 0 else hyp.distance.last() + move)
         answer, _ = self._stage(self._candidates, f, rows)
-        if self.search.keep_grid:
+        if self.search.keep_grid or self._changing(f):
             answer = _best([answer, stage])
         return answer
+
+    def _changing(self, f: int) -> bool:
+        """speed_changing at frame f: the profile's range over the last frames exceeds the ratio."""
+        ratio, settle = self.search.changing_ratio, self.profile_frames - 1
+        if ratio is None or f < settle:
+            return False
+        recent = self.profile[max(settle, f - self.search.changing_frames + 1) : f + 1]
+        return max(recent) > ratio * min(recent)
 
     def _held_now(self, f: int, raw: torch.Tensor) -> bool:
         """Whether frame f is held still (stationary_frames, then stops_to_hold, causally)."""

@@ -225,3 +225,43 @@ def test_svm_arrays_read_the_query_under_the_speed_hypotheses(traverses):
     assert float(on[1].match.speed[torch.isfinite(on[1].match.speed)].median()) == pytest.approx(1.5, rel=0.05)
     with pytest.raises(ValueError, match="speed_search"):
         SVMArrays(settings=SVMSettings(), speed_search="yes")
+
+
+def test_speed_changing_is_the_windowed_range():
+    from mspr_torch.matching import speed_changing
+
+    g = torch.Generator().manual_seed(3)
+    profile = torch.exp(0.2 * torch.randn(300, generator=g, dtype=torch.float64).cumsum(0) / 10)
+    for ratio, window, settle in [(1.15, 150, 143), (1.05, 20, 0), (1.3, 1, 10)]:
+        got = speed_changing(profile, ratio, window, settle=settle)
+        want = torch.zeros(300, dtype=torch.bool)
+        for t in range(settle, 300):
+            recent = profile[max(settle, t - window + 1) : t + 1]
+            want[t] = bool(recent.max() > ratio * recent.min())
+        assert torch.equal(got, want)
+    assert not bool(speed_changing(profile, 1.15, 150, settle=400).any())
+    with pytest.raises(ValueError, match="changing_ratio"):
+        SpeedSearch(changing_ratio=0.9)
+
+
+def test_the_grid_competes_where_the_speed_changes(traverses):
+    """changing_ratio (default 1.15 over 150 frames, after the profile's median has filled).
+
+    Measured on this seed (R@100P / AUC of multi_scale, along the running median alone ->
+    the default): smooth 0.7-1.4x 0.072 / 0.644 -> 0.072 / 0.890; at constant speeds and
+    the stop the profile never changes by 15 % after it has settled, so nothing changes
+    (1.5x 0.992 / 0.992 both ways; it does within the first 150 frames, where the median
+    converges, and letting the grid compete there cost 1.5x 0.74 R@100P).
+    """
+    pair, ref, qry = traverses
+    params = {"speed_lo": 0.7, "speed_hi": 1.4, "period_frames": 300}
+    variant = speed_variant(pair, "smooth", drop_distance=True, **params)
+    at = torch.as_tensor(variant_frames(N, "smooth", **params))
+    median_only, _, _ = run(variant, ref, qry[at], SpeedSearch(changing_ratio=None))
+    gated, _, _ = run(variant, ref, qry[at], SpeedSearch())
+    assert gated.auc >= 0.85 and gated.auc >= median_only.auc + 0.2
+    variant = speed_variant(pair, "constant", drop_distance=True, speed=1.5)
+    qv = qry[torch.as_tensor(variant_frames(N, "constant", speed=1.5))]
+    _, _, plain = run(variant, ref, qv, SpeedSearch(changing_ratio=None))
+    _, _, default = run(variant, ref, qv, SpeedSearch())
+    assert torch.equal(plain.index, default.index) and torch.equal(plain.cost, default.cost)

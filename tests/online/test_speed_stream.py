@@ -2,7 +2,8 @@
 
 Batch: :func:`build_inputs` without distance resampling, with the default
 :class:`SpeedSearch` (the grid of 17 constant speeds, stops held where the grid's answers
-place them, the 144-frame speed profile and x0.96..1.04 around it) and the default
+place them, the 144-frame speed profile and x0.96..1.04 around it, the grid's answers
+competing where the profile changes) and the default
 :class:`MultiScale`. Streaming: one :meth:`Localiser.step_features` per query frame. The
 query is the demo route's (driven at 0.7-1.3x the reference's speed) with a 30-frame stop
 added. Measured: the answers are equal on every frame, the confidences to 5e-7; the
@@ -50,6 +51,8 @@ def test_streamed_speed_search_equals_batch(parts):
                     verifier=CoarseToFine(matcher=matcher), warmup_frames=WARMUP, speed_search=search)
     results = [loc.step_features(query[i]) for i in range(len(query))]
     assert sum(loc._speed.held) >= 20  # the stop is held, as in batch (speed 0 there)
+    # where the profile changes (the demo query's speed does), the grid's answers compete
+    assert any(loc._speed._changing(f) for f in range(len(results)))
     index = torch.tensor([r.candidate for r in results])
     differ = torch.nonzero(index != match.index).flatten()
     assert differ.numel() == 0, f"answers differ at frames {differ[:10].tolist()}"
