@@ -108,6 +108,9 @@ class StreamingSpeedSearch:
         if search.profile != "grid":
             raise ValueError(f"streaming speed search follows the grid's profile; speed_search.profile="
                              f"{search.profile!r} (the monotone alignment) is not streamed")
+        if search.smoothing_frames != 1:
+            raise ValueError(f"streaming speed search picks each frame's most confident hypothesis; "
+                             f"speed_search.smoothing_frames={search.smoothing_frames} is not streamed")
         self.search = search
         self.verifier = verifier
         self.sizes = sorted(int(s) for s in sizes)

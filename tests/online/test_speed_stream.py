@@ -99,3 +99,6 @@ def test_streamed_speed_search_refuses_distance_steps_and_the_alignment(parts):
     with pytest.raises(ValueError, match="not streamed"):
         Localiser(backbone=backbone, pca=pca, bank=bank, reference=reference, verifier=CoarseToFine(),
                   speed_search=SpeedSearch(profile="alignment"))
+    with pytest.raises(ValueError, match="smoothing_frames=5 is not streamed"):
+        Localiser(backbone=backbone, pca=pca, bank=bank, reference=reference, verifier=CoarseToFine(),
+                  speed_search=SpeedSearch(smoothing_frames=5))
