@@ -24,6 +24,11 @@ from collections import deque
 import numpy as np
 import torch
 
+#: Reference frames on each side of an answer checked for a reference stop (stops_to_hold).
+HOLD_MARGIN = 10
+#: Query frames before a stop whose answers place it (stops_to_hold).
+HOLD_LOOKBACK = 10
+
 
 def stationary_frames(features: torch.Tensor, ratio: float, window: int = 200) -> torch.Tensor:
     """Frames that repeat the previous one: where the vehicle stands still.
@@ -50,13 +55,25 @@ def stationary_frames(features: torch.Tensor, ratio: float, window: int = 200) -
     x = features.detach().double().cpu()
     step = (x[1:] - x[:-1]).pow(2).sum(1).numpy()  # [N-1] distance of frame t+1 to frame t
     flags = np.zeros(x.shape[0], dtype=bool)
-    recent: deque[float] = deque(maxlen=window)  # the last W moving frames' distances
+    rule = StillRule(ratio, window)
     for t, d in enumerate(step, start=1):
-        still = d == 0.0 or (bool(recent) and d <= ratio * float(np.median(recent)))
-        flags[t] = still
-        if not still:
-            recent.append(float(d))
+        flags[t] = rule.still(float(d))
     return torch.from_numpy(flags)
+
+
+class StillRule:
+    """The test of :func:`stationary_frames`, one frame at a time (a stream's frames as they come)."""
+
+    def __init__(self, ratio: float, window: int) -> None:
+        self.ratio = float(ratio)
+        self.recent: deque[float] = deque(maxlen=window)  # the last W moving frames' distances
+
+    def still(self, distance: float) -> bool:
+        """Whether a frame at squared feature ``distance`` from the previous one stands still."""
+        still = distance == 0.0 or (bool(self.recent) and distance <= self.ratio * float(np.median(self.recent)))
+        if not still:
+            self.recent.append(distance)
+        return still
 
 
 def stop_starts(stationary: torch.Tensor) -> list[tuple[int, int]]:
@@ -70,8 +87,8 @@ def stops_to_hold(
     query_stationary: torch.Tensor,
     reference_stationary: torch.Tensor,
     answers: torch.Tensor,
-    margin: int = 10,
-    lookback: int = 10,
+    margin: int = HOLD_MARGIN,
+    lookback: int = HOLD_LOOKBACK,
 ) -> torch.Tensor:
     """The query's stops where the reference keeps moving: the frames to hold still.
 
@@ -102,16 +119,22 @@ def stops_to_hold(
     if query_stationary.shape != answers.shape:
         raise ValueError(f"answers {tuple(answers.shape)} must have the query's shape {tuple(query_stationary.shape)}")
     hold = torch.zeros_like(query_stationary)
-    ref = reference_stationary.cpu()
-    # near[r]: a stationary reference frame within margin of r
-    near = torch.nn.functional.max_pool1d(ref.float()[None, None], 2 * margin + 1, 1, margin)[0, 0] > 0
+    near = near_reference_stops(reference_stationary, margin)
     at = answers.cpu()
     for start, length in stop_starts(query_stationary):
-        if length < 2:
-            continue
-        places = at[max(0, start - lookback) : start]
-        places = places[places >= 0]
-        if places.numel() == 0 or bool(near[places].any()):
-            continue
-        hold[start + 1 : start + length] = True
+        if length >= 2 and holds_stop(at[max(0, start - lookback) : start], near):
+            hold[start + 1 : start + length] = True
     return hold
+
+
+def near_reference_stops(reference_stationary: torch.Tensor, margin: int = HOLD_MARGIN) -> torch.Tensor:
+    """(R,) bool: a stationary reference frame lies within ``margin`` frames."""
+    ref = reference_stationary.cpu().float()
+    return torch.nn.functional.max_pool1d(ref[None, None], 2 * margin + 1, 1, margin)[0, 0] > 0
+
+
+def holds_stop(answers_before: torch.Tensor, near: torch.Tensor) -> bool:
+    """Whether a query stop is held, given the answers of the frames before it (-1: none) and
+    :func:`near_reference_stops`: some answered, none near a stationary reference frame."""
+    places = answers_before[answers_before >= 0]
+    return bool(places.numel()) and not bool(near[places].any())

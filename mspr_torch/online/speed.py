@@ -21,8 +21,7 @@ from __future__ import annotations
 
 import logging
 import math
-from collections import deque
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -30,7 +29,13 @@ import torch
 
 from mspr_torch.match import Match
 from mspr_torch.matching import ScaleDistances, SpeedSearch, best_per_frame, interpolated_speed
-from mspr_torch.matching.stationary import stationary_frames
+from mspr_torch.matching.stationary import (
+    HOLD_LOOKBACK,
+    StillRule,
+    holds_stop,
+    near_reference_stops,
+    stationary_frames,
+)
 from mspr_torch.verification import CoarseToFine
 from mspr_torch.verification.coarse_to_fine import MultiScaleMatch
 
@@ -81,7 +86,7 @@ class _Hypothesis:
     """A speed hypothesis of one stage: its pseudo-distances and the last window it verified."""
 
     distance: PseudoDistance
-    speed_at: object  # frame -> reported speed (reference frames per query frame)
+    speed_at: Callable[[int], float]  # frame -> reported speed (reference frames per query frame)
     cached_step: int = -1
     cached: StreamAnswer | None = None
 
@@ -121,9 +126,7 @@ class StreamingSpeedSearch:
         self._ref_near_stop = None
         if search.profile_frames and search.stationary_ratio > 0:
             ref_still = stationary_frames(reference, search.stationary_ratio, search.stationary_window)
-            margin = 10  # as stops_to_hold's default
-            self._ref_near_stop = torch.nn.functional.max_pool1d(
-                ref_still.float()[None, None], 2 * margin + 1, 1, margin)[0, 0] > 0
+            self._ref_near_stop = near_reference_stops(ref_still)
         self.reset()
 
     @staticmethod
@@ -137,7 +140,7 @@ class StreamingSpeedSearch:
         """Forget the query seen so far."""
         self.frame = 0
         self._prev_raw: torch.Tensor | None = None
-        self._moving: deque[float] = deque(maxlen=self.search.stationary_window)
+        self._still_rule = StillRule(self.search.stationary_ratio, self.search.stationary_window)
         self._still_prev = False
         self._stop_start = -1
         self._stop_held = False
@@ -207,10 +210,7 @@ class StreamingSpeedSearch:
         x = raw.detach().double().cpu()
         still = False
         if self._prev_raw is not None:
-            d = float((x - self._prev_raw).pow(2).sum())
-            still = d == 0.0 or (bool(self._moving) and d <= self.search.stationary_ratio * float(np.median(self._moving)))
-            if not still:
-                self._moving.append(d)
+            still = self._still_rule.still(float((x - self._prev_raw).pow(2).sum()))
         self._prev_raw = x
         if self._ref_near_stop is None:
             return False
@@ -221,11 +221,8 @@ class StreamingSpeedSearch:
             self._still_prev, self._stop_start, self._stop_held = True, f, False
             return False
         if f == self._stop_start + 1:  # two in a row: placed by the grid's answers before it
-            lookback = 10  # as stops_to_hold's default
-            places = torch.tensor(self.grid_answers[max(0, self._stop_start - lookback) : self._stop_start],
-                                  dtype=torch.long)
-            places = places[places >= 0]
-            self._stop_held = bool(places.numel()) and not bool(self._ref_near_stop[places].any())
+            before = self.grid_answers[max(0, self._stop_start - HOLD_LOOKBACK) : self._stop_start]
+            self._stop_held = holds_stop(torch.tensor(before, dtype=torch.long), self._ref_near_stop)
         return self._stop_held
 
     def _update_profile(self, f: int, matches: list[Match], held: bool) -> None:
@@ -254,7 +251,8 @@ class StreamingSpeedSearch:
     def _stage(self, hyps: list[_Hypothesis], f: int, rows: Sequence[torch.Tensor]) -> tuple[StreamAnswer, list[Match]]:
         """Every hypothesis's answer at frame f, and the most confident."""
         answers = [self._verify(h, f, hyps, rows) for h in hyps]
-        return _best(answers), [_as_match(a) for a in answers]
+        matches = [_as_match(a) for a in answers]
+        return answers[int(best_per_frame(matches)[1][0])], matches
 
     def _common_scales(self, hyps: list[_Hypothesis], frame: int) -> int:
         """common_scale_counts at one frame: the scales that fit under every hypothesis of the stage."""
