@@ -1,4 +1,8 @@
-"""SeqSLAM speed (trajectory search on a large random matrix, against the plain loop) and accuracy.
+"""SeqSLAM speed (difference matrix, trajectory search on a large random matrix, against plain code) and accuracy.
+
+Difference matrix: ``sad_difference_matrix`` on ``size`` x 2,048 vectors of
+OpenSeqSLAM's 17 integer levels (the integer-code path) against ``torch.cdist(p=1)``
+on the same vectors, both on ``--device``.
 
 Speed: contrast enhancement and trajectory search (OpenSeqSLAM defaults: ds = 10,
 velocities 0.8..1.2 step 0.1, top-5) on a random ``size x size`` difference matrix
@@ -32,7 +36,13 @@ import torch
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests" / "baselines"))
 
-from mspr_torch.baselines import SeqSLAM, enhance_contrast, make_velocities, trajectory_search  # noqa: E402
+from mspr_torch.baselines import (  # noqa: E402
+    SeqSLAM,
+    enhance_contrast,
+    make_velocities,
+    sad_difference_matrix,
+    trajectory_search,
+)
 from mspr_torch.data import Route, frame_tolerance_mask, list_images  # noqa: E402
 from mspr_torch.eval.metrics import evaluate_match  # noqa: E402
 from mspr_torch.paths import data_root  # noqa: E402
@@ -56,6 +66,19 @@ def _timed(fn, device: torch.device, repeats: int) -> tuple[float, object]:
         _sync(device)
         best = min(best, time.perf_counter() - t0)
     return best, out
+
+
+def bench_difference(size: int, device: torch.device, repeats: int) -> None:
+    g = torch.Generator().manual_seed(0)
+    levels = lambda n: (127 + (torch.randn(n, 2048, generator=g) * 3).round().clamp(-8, 8))  # noqa: E731
+    query, ref = levels(size - 8).to(device), levels(size).to(device)
+    t_fast, fast = _timed(lambda: sad_difference_matrix(query, ref), device, repeats)
+    t_cdist, plain = _timed(lambda: torch.cdist(query, ref, p=1.0) / 2048, device, 1)
+    same = bool(torch.equal(fast, plain))
+    print(f"difference matrix {size - 8} x {size}, 2,048 pixels of 17 levels, on {device}:")
+    print(f"  sad_difference_matrix {t_fast:8.3f} s   (best of {repeats})")
+    print(f"  torch.cdist(p=1)      {t_cdist:8.3f} s   -> {t_cdist / t_fast:.1f}x, "
+          f"identical: {same}")
 
 
 def bench_speed(size: int, loop_size: int, device: torch.device, repeats: int) -> None:
@@ -124,6 +147,7 @@ def main() -> None:
           f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
           f"{torch.get_num_threads()} torch threads, device {device}"
           + (f" ({torch.cuda.get_device_name(device)})" if device.type == "cuda" else ""))
+    bench_difference(size, device, repeats)
     bench_speed(size, loop_size, device, repeats)
     if not args.no_accuracy:
         bench_accuracy(PAIRS[:1] if args.quick else PAIRS, device)

@@ -163,6 +163,10 @@ def sad_difference_matrix(query: torch.Tensor, ref: torch.Tensor) -> torch.Tenso
     The constant does not change anything downstream: contrast enhancement is
     invariant to it.
 
+    Preprocessed images hold a few integer levels (``127 + round(z)``, 17 at most
+    for 8-pixel patches); on the CPU such inputs go through
+    :func:`integer_sad_matrix`, exact and several times faster than ``cdist``.
+
     Args:
         query: (Q, D) query vectors (preprocessed images).
         ref: (R, D) reference vectors.
@@ -177,11 +181,91 @@ def sad_difference_matrix(query: torch.Tensor, ref: torch.Tensor) -> torch.Tenso
         )
     ref = ref.to(device=query.device, dtype=query.dtype)
     n_q, d = query.shape
+    if query.device.type == "cpu" and query.numel() and ref.numel():
+        levels = _integer_levels(query, ref)
+        if levels is not None:
+            sad = integer_sad_matrix(query, ref, *levels)
+            return sad.to(query.dtype).div_(d)
     out = query.new_empty((n_q, ref.shape[0]))
     chunk = max(1, _CHUNK_ELEMENTS // max(1, ref.shape[0] * 8))
     for a in range(0, n_q, chunk):
         out[a : a + chunk] = torch.cdist(query[a : a + chunk], ref, p=1.0)
     return out.div_(d)
+
+
+# More levels than this and the thermometer code costs more than cdist saves.
+_MAX_SAD_LEVELS = 32
+# Bytes of one block's int8 code (64 MiB: 2,048 rows of 2,048 pixels x 16 levels).
+_SAD_CODE_BYTES = 1 << 26
+
+
+def _integer_levels(query: torch.Tensor, ref: torch.Tensor) -> tuple[int, int] | None:
+    """(lowest value, number of steps) when every value is an integer in a narrow range."""
+    lo = float(torch.minimum(query.min(), ref.min()))
+    hi = float(torch.maximum(query.max(), ref.max()))
+    if not (math.isfinite(lo) and math.isfinite(hi)) or hi - lo > _MAX_SAD_LEVELS:
+        return None
+    if not (torch.equal(query, query.round()) and torch.equal(ref, ref.round())):
+        return None
+    return int(lo), int(hi - lo)
+
+
+def _thermometer(x: torch.Tensor, lo: int, steps: int) -> torch.Tensor:
+    """(N, D) integer values in [lo, lo + steps] -> (N, D * steps) int8 unary code.
+
+    Bit t of value v is [v - lo > t], so |u - v| is the number of bits that differ.
+    """
+    shifted = (x - lo).to(torch.int16)  # [N, D]
+    thresholds = torch.arange(steps, dtype=torch.int16)
+    return (shifted[:, :, None] > thresholds).to(torch.int8).reshape(x.shape[0], -1)
+
+
+def integer_sad_matrix(
+    query: torch.Tensor, ref: torch.Tensor, lo: int, steps: int
+) -> torch.Tensor:
+    """Sums of absolute differences of integer vectors as int8 matrix products (CPU).
+
+    With the thermometer code b(v) of :func:`_thermometer`,
+    ``sum_d |q_d - r_d| = sum(q - lo) + sum(r - lo) - 2 <b(q), b(r)>``, and the inner
+    products are one ``torch._int_mm`` (int8 in, int32 out: exact) per block.
+
+    Args:
+        query: (Q, D) integer-valued vectors in [lo, lo + steps].
+        ref: (R, D) the same for the reference.
+        lo: lowest value.
+        steps: highest minus lowest value.
+
+    Returns:
+        (Q, R) int32 sums of absolute differences.
+    """
+    n_q, d = query.shape
+    n_r = ref.shape[0]
+    out = torch.empty((n_q, n_r), dtype=torch.int32)
+    if steps == 0:
+        return out.zero_()
+    # _int_mm wants both sides with at least 17 rows and k a multiple of 8: pad
+    # the code with zero bits and tiny blocks with zero rows (sliced off after).
+    width = d * steps
+    pad = (-width) % 8
+    block = max(32, _SAD_CODE_BYTES // max(1, width + pad))
+    q_mass = (query - lo).sum(dim=1, dtype=torch.float64).to(torch.int32)  # [Q]
+    r_mass = (ref - lo).sum(dim=1, dtype=torch.float64).to(torch.int32)  # [R]
+
+    def code(x: torch.Tensor) -> torch.Tensor:
+        bits = _thermometer(x, lo, steps)
+        rows = max(0, 17 - bits.shape[0])
+        return F.pad(bits, (0, pad, 0, rows)) if pad or rows else bits
+
+    for b in range(0, n_r, block):
+        r_bits = code(ref[b : b + block]).t()  # [D*steps(+pad), Rb]
+        rb = min(block, n_r - b)
+        for a in range(0, n_q, block):
+            qa = min(block, n_q - a)
+            dots = torch._int_mm(code(query[a : a + block]), r_bits)[:qa, :rb]
+            out[a : a + qa, b : b + rb] = (
+                q_mass[a : a + qa, None] + r_mass[None, b : b + rb] - 2 * dots
+            )
+    return out
 
 
 # --------------------------------------------------------------------------- contrast enhancement

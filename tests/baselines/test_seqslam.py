@@ -71,6 +71,56 @@ def test_sad_difference_matrix_matches_loop():
     np.testing.assert_allclose(out.numpy(), sad_loop(q.numpy(), r.numpy()), rtol=0, atol=1e-12)
 
 
+@pytest.mark.parametrize(
+    "n_q, n_r, d, lo, hi, code_bytes",
+    [
+        (7, 9, 12, 119, 135, None),  # tiny blocks: padded to _int_mm's 17 rows
+        (40, 33, 13, 0, 5, None),  # D * steps = 65: code padded to a multiple of 8
+        (50, 61, 24, -3, 3, 24 * 6 * 8),  # negative values; 8-row blocks, many of them
+        (30, 20, 5, 4, 4, None),  # one level: every difference 0
+    ],
+)
+def test_integer_sad_matches_cdist(monkeypatch, n_q, n_r, d, lo, hi, code_bytes):
+    import mspr_torch.baselines.seqslam as seqslam
+
+    if code_bytes is not None:
+        monkeypatch.setattr(seqslam, "_SAD_CODE_BYTES", code_bytes)
+    g = torch.Generator().manual_seed(n_q)
+    q = torch.randint(lo, hi + 1, (n_q, d), generator=g).float()
+    r = torch.randint(lo, hi + 1, (n_r, d), generator=g).float()
+    assert seqslam._integer_levels(q, r) is not None  # the fast path is the one tested
+    out = sad_difference_matrix(q, r)
+    np.testing.assert_array_equal(out.numpy(), (torch.cdist(q, r, p=1.0) / d).numpy())
+
+
+def test_sad_falls_back_off_the_integer_path():
+    import mspr_torch.baselines.seqslam as seqslam
+
+    g = torch.Generator().manual_seed(3)
+    q = torch.randint(0, 10, (6, 8), generator=g).double()
+    r = torch.randint(0, 10, (5, 8), generator=g).double()
+    r[0, 0] = 0.5  # one non-integer value: cdist
+    assert seqslam._integer_levels(q, r) is None
+    wide = q.clone()
+    wide[0, 0] = 200.0  # range beyond the code's budget: cdist
+    assert seqslam._integer_levels(wide, q) is None
+    for a, b in ((q, r), (wide, q)):
+        np.testing.assert_allclose(
+            sad_difference_matrix(a, b).numpy(), sad_loop(a.numpy(), b.numpy()), atol=1e-12
+        )
+
+
+def test_sad_on_preprocessed_images_is_exact():
+    """Real preprocessing output (17 levels) through the integer path equals cdist."""
+    g = torch.Generator().manual_seed(5)
+    imgs = (torch.rand(24, 32, 64, generator=g) * 255).to(torch.uint8).numpy()
+    imgs[3] = 77  # a constant frame: every patch 127
+    feats = seqslam_preprocess(imgs)
+    out = sad_difference_matrix(feats[:11], feats[11:])
+    expected = torch.cdist(feats[:11], feats[11:], p=1.0) / feats.shape[1]
+    np.testing.assert_array_equal(out.numpy(), expected.numpy())
+
+
 @pytest.mark.parametrize("window", [10, 4, 7])
 def test_enhance_contrast_matches_loop(window):
     g = torch.Generator().manual_seed(1)
