@@ -184,8 +184,12 @@ def sad_difference_matrix(query: torch.Tensor, ref: torch.Tensor) -> torch.Tenso
     if query.device.type == "cpu" and query.numel() and ref.numel():
         levels = _integer_levels(query, ref)
         if levels is not None:
-            sad = integer_sad_matrix(query, ref, *levels)
-            return sad.to(query.dtype).div_(d)
+            try:
+                sad = integer_sad_matrix(query, ref, *levels)
+            except (RuntimeError, NotImplementedError):  # a build without CPU _int_mm
+                pass
+            else:
+                return sad.to(query.dtype).div_(d)
     out = query.new_empty((n_q, ref.shape[0]))
     chunk = max(1, _CHUNK_ELEMENTS // max(1, ref.shape[0] * 8))
     for a in range(0, n_q, chunk):
