@@ -58,8 +58,11 @@ speed_search:
   # Multi-scale methods: where the profile's largest and smallest speeds over the last
   # changing_frames differ by more than this ratio (the speed is changing, and a running
   # median lags it), each frame's best grid answer competes with the profile's. null: off.
-  changing_ratio: 1.15
+  changing_ratio: 1.10
   changing_frames: 150
+  # ... and there sequence verification uses only the windows of at most this many frames
+  # (a window follows one straight line; a long one cannot follow a changing speed). null: all.
+  changing_max_frames: 48
   # Multi-scale methods: the speed profile from a causal monotone alignment of the finest
   # scale's frames (alignment), or from each frame's best grid speed (grid, as above).
   profile: grid

@@ -57,8 +57,14 @@ ANCHORS = ("end", "center")
 GROUP = 64  # reference starts per group in the two-stage argmin
 
 
-class _Workspace:
-    """Two work buffers reused across the chunks of one call (grown on demand)."""
+class WorkBuffers:
+    """Two work buffers reused across chunks and calls (grown on demand).
+
+    Sequence sums of a chunk go through two (M, rows, width) buffers. A caller
+    that asks for many chunks (multi-scale verification: every chunk of every scale)
+    passes one instance to all of them; fresh buffers per chunk cost more in page
+    faults than the sums themselves at a few thousand frames.
+    """
 
     def __init__(self) -> None:
         self.buf: torch.Tensor | None = None
@@ -427,7 +433,7 @@ class SequenceMatcher(nn.Module):
         scale: ScaleEmbeddings,
         w0: int,
         n_out: int,
-        ws: _Workspace,
+        ws: WorkBuffers,
         ref_aug: torch.Tensor | None,
         width: int,
     ) -> torch.Tensor:
@@ -483,7 +489,12 @@ class SequenceMatcher(nn.Module):
         return self.reference_terms(scale)  # [M, R, E+2]
 
     def window_costs(
-        self, scale: ScaleEmbeddings, starts: torch.Tensor, *, normalise_windows: bool = False
+        self,
+        scale: ScaleEmbeddings,
+        starts: torch.Tensor,
+        *,
+        normalise_windows: bool = False,
+        buffers: WorkBuffers | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """Costs of the given query windows against every reference start, best over heads.
 
@@ -492,30 +503,37 @@ class SequenceMatcher(nn.Module):
             starts: (k,) long sorted query window start frames (a chunk).
             normalise_windows: z-score each head's cost row over reference starts before
                 taking the best head (makes costs comparable across scales).
+            buffers: work buffers to reuse (equal speed); None: fresh ones.
 
         Returns:
             cost: (k, P) best cost over heads (and speeds), P = R - S + 1 without speeds,
                 R with speeds (+inf where a line leaves the reference).
             choice: (k, P) long, ``head * V + speed_index`` of the best (the lowest on ties).
         """
-        seq, cast = self._window_seq(scale, starts, normalise_windows)
+        seq, cast = self._window_seq(scale, starts, normalise_windows, buffers)
         cost, choice = _best_over_heads(seq)
         return cost.to(cast), choice
 
     def window_best(
-        self, scale: ScaleEmbeddings | ScaleDistances, starts: torch.Tensor, *, normalise_windows: bool = False
+        self,
+        scale: ScaleEmbeddings | ScaleDistances,
+        starts: torch.Tensor,
+        *,
+        normalise_windows: bool = False,
+        buffers: WorkBuffers | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
         """As :meth:`window_costs`, with each window's best start, and its head only there.
 
         Multi-scale verification needs the whole cost rows but the head only at each
-        row's best start, so the (k, P) map of heads is never built.
+        row's best start, so the (k, P) map of heads is never built. ``buffers`` as in
+        :meth:`window_costs`; every tensor returned is new (none is a view of them).
 
         Returns:
             cost: (k, P) best cost over heads (and speeds), as :meth:`window_costs`.
             best: (k,) each row's lowest cost. arg: (k,) long its start (the first on ties).
             head: (k,) long ``head * V + speed_index`` reaching it there (the lowest on ties).
         """
-        seq, cast = self._window_seq(scale, starts, normalise_windows)
+        seq, cast = self._window_seq(scale, starts, normalise_windows, buffers)
         cost = seq[0].clone()
         for h in range(1, seq.shape[0]):
             torch.minimum(cost, seq[h], out=cost)
@@ -526,7 +544,11 @@ class SequenceMatcher(nn.Module):
         return cost, best, arg, head
 
     def _window_seq(
-        self, scale: ScaleEmbeddings | ScaleDistances, starts: torch.Tensor, normalise_windows: bool
+        self,
+        scale: ScaleEmbeddings | ScaleDistances,
+        starts: torch.Tensor,
+        normalise_windows: bool,
+        buffers: WorkBuffers | None = None,
     ) -> tuple[torch.Tensor, torch.dtype]:
         """(M', k, P) costs of the windows under every head (and speed), and the dtype to return."""
         size = scale.size
@@ -556,8 +578,9 @@ class SequenceMatcher(nn.Module):
         # Windows of a chunk span (k - 1) stride + S <= k S rows (stride <= S), so
         # contiguous rows are never more work than per-window blocks.
         seq = self._chunk_sums(
-            scale, w0, w1 - w0 + 1, _Workspace(), self._ref_aug(scale), scale.n_ref
-        )  # [M, n - S + 1, P], a view of a work buffer we own
+            scale, w0, w1 - w0 + 1, WorkBuffers() if buffers is None else buffers,
+            self._ref_aug(scale), scale.n_ref,
+        )  # [M, n - S + 1, P], a view of a work buffer (the caller's until its next call)
         if not every:
             seq = seq[:, rows]  # [M, k, P]
         if normalise_windows:
@@ -649,7 +672,7 @@ class SequenceMatcher(nn.Module):
         n_p = n_r - size + 1
         n_groups = -(-n_p // GROUP)
         width = max(n_r, n_groups * GROUP)  # room for +inf padding after the P starts
-        ws = _Workspace()
+        ws = WorkBuffers()
         ref_aug = self._ref_aug(scale)
         per_chunk = self.windows_per_chunk()
         n_win = starts.numel()

@@ -94,6 +94,11 @@ class SpeedSearch:
             hypotheses fit the windows' own mean speed. Not before the profile's median
             has filled its window (``profile_frames``). None: off.
         changing_frames: frames of that range (causal).
+        changing_max_frames: where the speed is changing, multi-scale sequence
+            verification uses only the windows of at most this many frames (the finest
+            always), for the profile's answers and the grid's that compete with them:
+            a window is matched along a straight line, and a long one cannot follow a
+            changing speed. None: every scale.
     """
 
     def __init__(
@@ -113,8 +118,9 @@ class SpeedSearch:
         stationary_ratio: float = 0.02,
         stationary_window: int = 200,
         keep_grid: bool = False,
-        changing_ratio: float | None = 1.15,
+        changing_ratio: float | None = 1.10,
         changing_frames: int = 150,
+        changing_max_frames: int | None = 48,
     ) -> None:
         if when not in WHEN:
             raise ValueError(f"speed_search.when must be one of {WHEN}, got {when!r}")
@@ -166,6 +172,11 @@ class SpeedSearch:
             raise ValueError(f"speed_search.changing_frames must be an int >= 1, got {changing_frames!r}")
         self.changing_ratio = None if changing_ratio is None else float(changing_ratio)
         self.changing_frames = changing_frames
+        if changing_max_frames is not None and not (isinstance(changing_max_frames, int) and changing_max_frames >= 1):
+            raise ValueError(
+                f"speed_search.changing_max_frames must be an int >= 1 or null, got {changing_max_frames!r}"
+            )
+        self.changing_max_frames = changing_max_frames
 
     @property
     def speeds(self) -> tuple[float, ...]:

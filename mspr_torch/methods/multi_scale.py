@@ -60,8 +60,9 @@ class MultiScale(Method):
         sizes = [s.size for s in inputs.scales(self.embeddings)]
         stage = search_speeds(
             inputs, self.embeddings,
-            verify=lambda hyps: self._verify(verifier, hyps, inputs, sizes),
+            verify=lambda hyps, cap: self._verify(verifier, hyps, inputs, sizes, cap),
             frame_match=lambda hyp, ms: hyp.to_frames(ms.match),
+            sizes=sizes,
         )
         runs, match, winner, n_runs = stage.runs, stage.match, stage.winner, stage.n_verified
         extra = {"mode": runs[0][1].mode}
@@ -72,18 +73,28 @@ class MultiScale(Method):
             plots = self._plot_data(inputs, runs, match, winner)
         return MethodOutput((MethodResult(name, match.cpu(), extra, plots=plots),))
 
-    def _verify(self, verifier: CoarseToFine, hyps: list, inputs: MethodInputs, sizes: list[int]) -> list:
+    def _verify(
+        self,
+        verifier: CoarseToFine,
+        hyps: list,
+        inputs: MethodInputs,
+        sizes: list[int],
+        max_scales: torch.Tensor | None = None,
+    ) -> list:
         """Verify every hypothesis: one MultiScaleMatch each.
 
         Every scale of a hypothesis sees the query resampled alike (one speed per
-        anchor), and at each frame all hypotheses use the same scales.
+        anchor), and at each frame all hypotheses use the same scales. ``max_scales``:
+        None, or (Q,) long per query frame, the hierarchy there
+        (``CoarseToFine``'s ``scale_limit``).
         """
         cap = None
         if len(hyps) > 1:
             n_query = inputs.scales(self.embeddings)[0].n_query
             cap = common_scale_counts([h.steps for h in hyps], n_query, sizes, verifier.matcher.anchor)
         return [
-            verifier(hyp.scales, hierarchy_sizes=sizes, max_scales=None if cap is None else hyp.per_step(cap))
+            verifier(hyp.scales, hierarchy_sizes=sizes, max_scales=None if cap is None else hyp.per_step(cap),
+                     scale_limit=None if max_scales is None else hyp.per_step(max_scales))
             for hyp in hyps
         ]
 

@@ -22,8 +22,10 @@ from mspr_torch.match import Match
 from mspr_torch.matching import best_per_frame, interpolated_speed, speed_changing, speed_profile
 from mspr_torch.methods.inputs import MethodInputs, SpeedHypothesis
 
-#: ``hypotheses -> one result per hypothesis`` (the method's own verification).
-Verify = Callable[[list[SpeedHypothesis]], list[Any]]
+#: ``(hypotheses, max_scales) -> one result per hypothesis`` (the method's own verification);
+#: ``max_scales``: None, or (Q,) long, the most scales (the smallest first) the windows
+#: anchored at each query frame may use.
+Verify = Callable[[list[SpeedHypothesis], "torch.Tensor | None"], list[Any]]
 #: ``(hypothesis, its result) -> Match over the Q query frames`` (the answers to compare).
 FrameMatch = Callable[[SpeedHypothesis, Any], Match]
 
@@ -46,16 +48,44 @@ class SpeedStage:
 
 
 def verify_stage(
-    hyps: list[SpeedHypothesis], verify: Verify, frame_match: FrameMatch, inputs: MethodInputs, n_before: int = 0
+    hyps: list[SpeedHypothesis],
+    verify: Verify,
+    frame_match: FrameMatch,
+    inputs: MethodInputs,
+    n_before: int = 0,
+    max_scales: torch.Tensor | None = None,
 ) -> SpeedStage:
-    """Verify ``hyps`` and keep each frame's most confident answer."""
-    results = verify(hyps)
+    """Verify ``hyps`` (with at most ``max_scales`` scales per query frame) and keep each frame's most confident answer."""
+    results = verify(hyps, max_scales)
     runs = list(zip(hyps, results))
     match, winner = best_per_frame([frame_match(h, r) for h, r in runs], inputs.speed_smoothing)
     return SpeedStage(runs, match, winner, n_before + len(runs))
 
 
-def search_speeds(inputs: MethodInputs, embeddings: str, verify: Verify, frame_match: FrameMatch) -> SpeedStage:
+def changing_scale_cap(changing: torch.Tensor, sizes: list[int], max_frames: int | None) -> torch.Tensor | None:
+    """(Q,) long, the most scales per query frame: where the speed changes, only windows of at most ``max_frames``.
+
+    A window is matched along one straight line of the (Q, R) plane. Where the speed
+    changes, the true path bends, and a long window's ends drift off any line by
+    frames: its scale adds a confident wrong vote (on the demo route at 0.7-1.3x,
+    96-frame windows alone reach AUC 0.43 where 24-frame windows reach 0.97).
+    None: no frame is capped (the finest scale always stays).
+    """
+    if max_frames is None or not bool(changing.any()):
+        return None
+    short = max(1, sum(1 for s in sizes if s <= max_frames))
+    if short >= len(sizes):
+        return None
+    return torch.where(changing, torch.tensor(short), torch.tensor(len(sizes))).long()
+
+
+def search_speeds(
+    inputs: MethodInputs,
+    embeddings: str,
+    verify: Verify,
+    frame_match: FrameMatch,
+    sizes: list[int] | None = None,
+) -> SpeedStage:
     """The query verified under the inputs' speed hypotheses, stage by stage.
 
     Without speed search this is one stage of one hypothesis (the query as it is, or on
@@ -73,6 +103,11 @@ def search_speeds(inputs: MethodInputs, embeddings: str, verify: Verify, frame_m
             whose finest scale the alignment reads).
         verify: the method's verification of a list of hypotheses.
         frame_match: a hypothesis's result as answers over the query frames.
+        sizes: the method's window lengths in query frames, smallest first, when its
+            verification takes a per-frame scale cap: where the speed is changing
+            (``changing_ratio``), the profile's and the grid's answers there use only
+            the windows of at most ``speed_search.changing_max_frames`` frames
+            (:func:`changing_scale_cap`). None: every scale everywhere.
 
     Returns:
         The last stage.
@@ -80,7 +115,7 @@ def search_speeds(inputs: MethodInputs, embeddings: str, verify: Verify, frame_m
     source = inputs.speed.profile if inputs.speed_search and inputs.resampled is None else "grid"
     candidates: list[SpeedHypothesis] = []
     stage = None
-    grid = compete = None
+    grid = compete = cap = None
     if source in ("grid", "both"):
         stage = verify_stage(list(inputs.hypotheses(embeddings)), verify, frame_match, inputs)
         if inputs.speed_search and inputs.speed_profile_frames:
@@ -101,6 +136,11 @@ def search_speeds(inputs: MethodInputs, embeddings: str, verify: Verify, frame_m
                 compete = speed_changing(profile, inputs.speed.changing_ratio, inputs.speed.changing_frames,
                                          settle=inputs.speed_profile_frames - 1)
                 grid = stage if bool(compete.any()) else None
+                if grid is not None and sizes is not None:
+                    cap = changing_scale_cap(compete, sizes, inputs.speed.changing_max_frames)
+                if cap is not None:  # the grid again, its answers where the speed changes on short windows
+                    grid = verify_stage([h for h, _ in stage.runs], verify, frame_match, inputs,
+                                        stage.n_verified, max_scales=cap)
     if source in ("alignment", "both"):
         # one visual odometer for all scales: the finest scale's frames aligned monotonically
         fine = inputs.scales(embeddings)[0]
@@ -108,8 +148,8 @@ def search_speeds(inputs: MethodInputs, embeddings: str, verify: Verify, frame_m
         candidates += [inputs.along(embeddings, profile * f) for f in inputs.speed.alignment.refine_factors]
     if not candidates:
         return stage
-    n_before = 0 if stage is None else stage.n_verified
-    stage = verify_stage(candidates, verify, frame_match, inputs, n_before)
+    n_before = (0 if stage is None else stage.n_verified) + (0 if cap is None else len(grid.runs))
+    stage = verify_stage(candidates, verify, frame_match, inputs, n_before, max_scales=cap)
     if grid is not None:  # the grid's own answers compete with the profile's (where the speed changes)
         rival = grid.match
         if compete is not None:  # elsewhere the grid's answers cannot win

@@ -22,7 +22,7 @@ from __future__ import annotations
 import logging
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import torch
@@ -87,8 +87,7 @@ class _Hypothesis:
 
     distance: PseudoDistance
     speed_at: Callable[[int], float]  # frame -> reported speed (reference frames per query frame)
-    cached_step: int = -1
-    cached: StreamAnswer | None = None
+    cached: dict[int, tuple[int, StreamAnswer]] = field(default_factory=dict)  # scale limit -> (step, answer)
 
 
 NO_ANSWER = StreamAnswer(-1, math.inf, math.nan, None)
@@ -123,6 +122,12 @@ class StreamingSpeedSearch:
         self.speeds = search.speeds
         self.factors = search.refine_factors
         self.profile_frames = search.profile_frames
+        # where the profile changes, the profile's and the grid's answers use only the short windows
+        # (speed_stages.changing_scale_cap); None: every scale everywhere
+        self._short = None
+        if search.changing_ratio is not None and not search.keep_grid and search.changing_max_frames is not None:
+            short = max(1, sum(1 for s in self.sizes if s <= search.changing_max_frames))
+            self._short = short if short < len(self.sizes) else None
         self._ref_near_stop = None
         if search.profile_frames and search.stationary_ratio > 0:
             ref_still = stationary_frames(reference, search.stationary_ratio, search.stationary_window)
@@ -192,8 +197,10 @@ class StreamingSpeedSearch:
                 g = hyp.distance.n
                 move = 0.0 if (g == 0 or self.held[g]) else self.profile[g - 1] * factor
                 hyp.distance.append(0.0 if g == 0 else hyp.distance.last() + move)
-        answer, _ = self._stage(self._candidates, f, rows)
+        answer, _ = self._stage(self._candidates, f, rows, limited=True)
         if self.search.keep_grid or self._changing(f):
+            if self._short is not None:  # the grid again, on the short windows where the speed changes
+                stage, _ = self._stage(self._held_grid if self.any_held else self._grid, f, rows, limited=True)
             answer = _best([answer, stage])
         return answer
 
@@ -248,9 +255,12 @@ class StreamingSpeedSearch:
             self._pending = 0
         self.profile.append(value)
 
-    def _stage(self, hyps: list[_Hypothesis], f: int, rows: Sequence[torch.Tensor]) -> tuple[StreamAnswer, list[Match]]:
-        """Every hypothesis's answer at frame f, and the most confident."""
-        answers = [self._verify(h, f, hyps, rows) for h in hyps]
+    def _stage(
+        self, hyps: list[_Hypothesis], f: int, rows: Sequence[torch.Tensor], limited: bool = False
+    ) -> tuple[StreamAnswer, list[Match]]:
+        """Every hypothesis's answer at frame f, and the most confident (``limited``: with the
+        short windows only where the speed changes)."""
+        answers = [self._verify(h, f, hyps, rows, limited) for h in hyps]
         matches = [_as_match(a) for a in answers]
         return answers[int(best_per_frame(matches)[1][0])], matches
 
@@ -258,10 +268,17 @@ class StreamingSpeedSearch:
         """common_scale_counts at one frame: the scales that fit under every hypothesis of the stage."""
         return min(sum(1 for s in self.sizes if h.distance.step_of(frame) - (s - 1) >= 0) for h in hyps)
 
-    def _verify(self, hyp: _Hypothesis, f: int, stage: list[_Hypothesis], rows: Sequence[torch.Tensor]) -> StreamAnswer:
+    def _verify(
+        self, hyp: _Hypothesis, f: int, stage: list[_Hypothesis], rows: Sequence[torch.Tensor], limited: bool = False
+    ) -> StreamAnswer:
         k = hyp.distance.step_of(f)
-        if k == hyp.cached_step and hyp.cached is not None:  # no new step: the same window
-            a = hyp.cached
+        # the window's hierarchy: the short windows where the speed changes at the frame its last step shows
+        limit = len(self.sizes)
+        if limited and self._short is not None and self._changing(int(hyp.distance.shown(k, k)[0])):
+            limit = self._short
+        cached = hyp.cached.get(limit)
+        if cached is not None and cached[0] == k:  # no new step: the same window
+            a = cached[1]
             return StreamAnswer(a.index, a.cost, hyp.speed_at(f) if a.index >= 0 else math.nan, a.verified)
         n = min(k + 1, self.sizes[-1])
         if n < self.sizes[0]:
@@ -282,11 +299,12 @@ class StreamingSpeedSearch:
         slots = torch.as_tensor(frames % self.history, dtype=torch.long, device=dev)
         scales = [ScaleDistances(s, r, slots) for s, r in zip(self.sizes, rows) if s <= n]
         result = self.verifier(scales, hierarchy_sizes=self.sizes, last_window_only=True,
-                               max_scales=torch.full((n,), cap, dtype=torch.long, device=dev))
+                               max_scales=torch.full((n,), cap, dtype=torch.long, device=dev),
+                               scale_limit=torch.full((n,), limit, dtype=torch.long, device=dev))
         index, cost = int(result.match.index[-1]), float(result.match.cost[-1])
         answer = (StreamAnswer(index, cost, math.nan, result) if index >= 0
                   else StreamAnswer(-1, cost, math.nan, None))
-        hyp.cached_step, hyp.cached = k, answer
+        hyp.cached[limit] = (k, answer)
         return StreamAnswer(index, cost, hyp.speed_at(f) if index >= 0 else math.nan, answer.verified)
 
 

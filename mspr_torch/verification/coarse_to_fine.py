@@ -24,6 +24,7 @@ from mspr_torch.matching.single_scale import (
     ScaleEmbeddings,
     ScaleMatch,
     SequenceMatcher,
+    WorkBuffers,
     anchor_offset,
 )
 from mspr_torch.verification.hierarchy import FullHierarchy, HierarchyPolicy, PartialHierarchy
@@ -120,6 +121,7 @@ class CoarseToFine(nn.Module):
         *,
         hierarchy_sizes: Sequence[int] | None = None,
         max_scales: torch.Tensor | None = None,
+        scale_limit: torch.Tensor | None = None,
         last_window_only: bool = False,
     ) -> MultiScaleMatch:
         """Verify the smallest scale's hypotheses with the coarser scales.
@@ -133,7 +135,13 @@ class CoarseToFine(nn.Module):
                 a partial hierarchy counts them as absent everywhere. None: ``scales``.
             max_scales: optional (Q,) long, the most scales (the smallest first) a
                 window anchored at each query frame may use, e.g. so that hypotheses
-                compared frame by frame use the same scales.
+                compared frame by frame use the same scales. Scales left out so count
+                as absent (a partial hierarchy's confidence falls with them).
+            scale_limit: optional (Q,) long, the hierarchy at each anchor frame: windows
+                anchored there are verified, and their confidence calibrated, as if the
+                hierarchy held only that many smallest scales (scales unfit for the
+                place, e.g. windows too long to follow a changing speed, not absent
+                evidence). A full hierarchy answers those windows with all of them.
             last_window_only: verify only the last fine window (the streaming
                 localiser's current frame); every other frame gets no answer. Each
                 window is verified on its own, so its answer is the one it gets among all.
@@ -162,6 +170,18 @@ class CoarseToFine(nn.Module):
             if max_scales.shape != (n_q,):
                 raise ValueError(f"max_scales must be (Q,) = ({n_q},), got {tuple(max_scales.shape)}")
             n_avail = torch.minimum(n_avail, max_scales.to(dev)[anchors])
+        sizes = [s.size for s in scales]
+        full_sizes = tuple(sizes) if hierarchy_sizes is None else tuple(sorted(hierarchy_sizes))
+        if full_sizes[: len(sizes)] != tuple(sizes):
+            raise ValueError(
+                f"hierarchy_sizes {list(full_sizes)} must start with the given scales' sizes {sizes}"
+            )
+        n_full = torch.full_like(anchors, len(full_sizes))  # the hierarchy each window belongs to
+        if scale_limit is not None:
+            if scale_limit.shape != (n_q,):
+                raise ValueError(f"scale_limit must be (Q,) = ({n_q},), got {tuple(scale_limit.shape)}")
+            n_full = scale_limit.to(dev)[anchors].clamp(1, len(full_sizes))
+            n_avail = torch.minimum(n_avail, n_full)
         n_win = anchors.numel()
         inf = float("inf")
         # Per-scale hypotheses (unrestricted argmin) and the final choice, per window.
@@ -171,32 +191,29 @@ class CoarseToFine(nn.Module):
         final_start = torch.full((n_win,), -1, dtype=torch.long, device=dev)
         final_cost = torch.full((n_win,), inf, dtype=dtype, device=dev)
         per_chunk = mt.windows_per_chunk()
-        sizes = [s.size for s in scales]
-        full_sizes = tuple(sizes) if hierarchy_sizes is None else tuple(sorted(hierarchy_sizes))
-        if full_sizes[: len(sizes)] != tuple(sizes):
-            raise ValueError(
-                f"hierarchy_sizes {list(full_sizes)} must start with the given scales' sizes {sizes}"
-            )
-        for n_sc in self.hierarchy.scale_counts(len(scales)):
-            todo = torch.nonzero(n_avail == n_sc).squeeze(1)
-            sub, sub_alpha = scales[:n_sc], alpha[:n_sc]
-            for c0 in range(0, todo.numel(), per_chunk):
-                win = todo[c0 : c0 + per_chunk]  # (k,) window indices
-                anc = anchors[win]
-                rows = []  # per available scale (k, P_s) costs
-                for si, (s, a) in enumerate(zip(sub, sub_alpha)):
-                    cost, best, arg, head = mt.window_best(
-                        s, anc - a, normalise_windows=self.rule.normalise_windows
+        buffers = WorkBuffers()  # one pair for every chunk of every scale
+        for g in torch.unique(n_full).tolist():  # one hierarchy after the other (one without a limit)
+            group_sizes = full_sizes[:g]
+            for n_sc in self.hierarchy.scale_counts(min(g, len(scales))):
+                todo = torch.nonzero((n_avail == n_sc) & (n_full == g)).squeeze(1)
+                sub, sub_alpha = scales[:n_sc], alpha[:n_sc]
+                for c0 in range(0, todo.numel(), per_chunk):
+                    win = todo[c0 : c0 + per_chunk]  # (k,) window indices
+                    anc = anchors[win]
+                    rows = []  # per available scale (k, P_s) costs
+                    for si, (s, a) in enumerate(zip(sub, sub_alpha)):
+                        cost, best, arg, head = mt.window_best(
+                            s, anc - a, normalise_windows=self.rule.normalise_windows, buffers=buffers
+                        )
+                        hyp_start[si, win] = arg
+                        hyp_cost[si, win] = best
+                        hyp_head[si, win] = head
+                        rows.append(cost)
+                    chunk = WindowChunk(
+                        rows, hyp_start[:n_sc, win], tuple(sizes[:n_sc]), tuple(sub_alpha), group_sizes
                     )
-                    hyp_start[si, win] = arg
-                    hyp_cost[si, win] = best
-                    hyp_head[si, win] = head
-                    rows.append(cost)
-                chunk = WindowChunk(
-                    rows, hyp_start[:n_sc, win], tuple(sizes[:n_sc]), tuple(sub_alpha), full_sizes
-                )
-                start, conf = self.rule.combine(chunk, self.hierarchy)
-                final_start[win], final_cost[win] = start, conf
+                    start, conf = self.rule.combine(chunk, self.hierarchy)
+                    final_start[win], final_cost[win] = start, conf
         final_cost = self.rule.finalise(final_cost, n_avail, self.hierarchy)
         final_start = torch.where(torch.isfinite(final_cost), final_start, -1)
         ones = torch.ones(n_win, dtype=torch.float64, device=dev)

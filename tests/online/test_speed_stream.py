@@ -3,7 +3,7 @@
 Batch: :func:`build_inputs` without distance resampling, with the default
 :class:`SpeedSearch` (the grid of 17 constant speeds, stops held where the grid's answers
 place them, the 144-frame speed profile and x0.96..1.04 around it, the grid's answers
-competing where the profile changes) and the default
+competing where the profile changes, there on the short windows only) and the default
 :class:`MultiScale`. Streaming: one :meth:`Localiser.step_features` per query frame. The
 query is the demo route's (driven at 0.7-1.3x the reference's speed) with a 30-frame stop
 added. Measured: the answers are equal on every frame, the confidences to 5e-7; the
@@ -14,6 +14,8 @@ frames, so a rounding that flipped a step would show.
 """
 
 from __future__ import annotations
+
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -40,19 +42,28 @@ def parts():
     return variant, backbone, pca, reference, query, bank
 
 
-def test_streamed_speed_search_equals_batch(parts):
+@pytest.mark.parametrize("short_windows", [None, 8])
+def test_streamed_speed_search_equals_batch(parts, short_windows):
+    """``short_windows``: where the profile changes, only windows of at most this many frames
+    (None: the default 48, which keeps all of this hierarchy's 4, 8 and 16)."""
     variant, backbone, pca, reference, query, bank = parts
-    matcher, search = SequenceMatcher(), SpeedSearch()
+    matcher = SequenceMatcher()
+    search = SpeedSearch() if short_windows is None else SpeedSearch(changing_max_frames=short_windows)
     inputs = build_inputs(variant, reference, query, bank, matcher, torch.device("cpu"), centring="causal",
                           centring_warmup_frames=WARMUP, resample_step_m=None, speed_search=search)
     assert inputs.speed_search and inputs.stationary is not None
     match = MultiScale(verifier=CoarseToFine).run("multi_scale", inputs).results[0].match
+    if short_windows is not None:  # the limit changes batch answers: the stream has something to follow
+        every = replace(inputs, speed=SpeedSearch(changing_max_frames=None))
+        plain = MultiScale(verifier=CoarseToFine).run("multi_scale", every).results[0].match
+        assert int((plain.index != match.index).sum()) >= 5
     loc = Localiser(backbone=backbone, pca=pca, bank=bank, reference=reference,
                     verifier=CoarseToFine(matcher=matcher), warmup_frames=WARMUP, speed_search=search)
     results = [loc.step_features(query[i]) for i in range(len(query))]
     assert sum(loc._speed.held) >= 20  # the stop is held, as in batch (speed 0 there)
     # where the profile changes (the demo query's speed does), the grid's answers compete
     assert any(loc._speed._changing(f) for f in range(len(results)))
+    assert loc._speed._short == (None if short_windows is None else 2)  # 4 and 8 there
     index = torch.tensor([r.candidate for r in results])
     differ = torch.nonzero(index != match.index).flatten()
     assert differ.numel() == 0, f"answers differ at frames {differ[:10].tolist()}"

@@ -382,3 +382,29 @@ def test_default_is_fused_partial_absent_zero():
         assert ver.rule.length_exponent == 1.0
         assert isinstance(ver.hierarchy, PartialHierarchy)
         assert type(ver.hierarchy.confidence) is AbsentScalesAsZero
+
+
+@pytest.mark.parametrize("mode,partial", [("fused", True), ("paper", True), ("paper", False)])
+def test_scale_limit_verifies_as_the_smaller_hierarchy(mode, partial):
+    """Windows under a scale limit of g get the answers of the g-scale hierarchy, the others the full one's."""
+    query, ref = small_problem(seed=5, n=40)
+    sizes = (3, 6, 12)
+    emb = [ScaleEmbeddings(s, query, ref) for s in sizes]
+    ver = verifier(mode=mode, partial=partial)
+    limit = torch.full((query.shape[1],), 3, dtype=torch.long)
+    limit[20:] = 2  # end anchors: windows ending at frames 20.. use scales 3 and 6 alone
+    out = ver(emb, scale_limit=limit).match
+    full, two = ver(emb).match, ver(emb[:2]).match
+    # chunks group the windows otherwise: sums may round differently
+    close = lambda a, b: torch.testing.assert_close(a, b, rtol=1e-12, atol=1e-12)  # noqa: E731
+    assert torch.equal(out.index[:20], full.index[:20]) and torch.equal(out.index[20:], two.index[20:])
+    close(out.cost[:20], full.cost[:20])
+    close(out.cost[20:], two.cost[20:])
+    finite = torch.isfinite(two.cost[20:])
+    assert finite.all() and not torch.allclose(full.cost[20:], two.cost[20:])  # the limit changes them
+    # absent scales (max_scales) keep the full hierarchy's calibration: not the same thing
+    if partial and mode == "fused":
+        absent = ver(emb, max_scales=limit).match
+        assert not torch.allclose(absent.cost[20:], two.cost[20:])
+    with pytest.raises(ValueError, match="scale_limit must be"):
+        ver(emb, scale_limit=limit[:-1])
