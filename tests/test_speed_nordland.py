@@ -91,8 +91,13 @@ def test_nordland_stop_and_constant_speed(checkpoint, tmp_path):
 def test_nordland_smooth_speed_profile(checkpoint, tmp_path):
     smooth = {"kind": "smooth", "speed_lo": 0.7, "speed_hi": 1.4, "period_frames": 300}
     gated = _evaluate(checkpoint, tmp_path, "gated", smooth)
+    all_windows = _evaluate(checkpoint, tmp_path, "all_windows", smooth, "speed_search.changing_max_frames=null")
     median_only = _evaluate(checkpoint, tmp_path, "median_only", smooth, "speed_search.changing_ratio=null")
     # Measured (R@100P / AUC of multi_scale): along the running median alone 0.031 / 0.114;
-    # with the grid competing where the profile changes (the default) 0.007 / 0.522; the best
-    # single window 0.012 / 0.578 (the floor is not met on this profile). R@100P stays near 0.
-    assert gated["multi_scale"][1] >= 0.48 and gated["multi_scale"][1] >= median_only["multi_scale"][1] + 0.3
+    # the grid competing where the profile changes, every window 0.007 / 0.522; there only the
+    # windows of at most 48 frames (the default) 0.023 / 0.729; the best single window
+    # 0.012 / 0.578, a floor now met. R@100P stays near 0.
+    ms = gated["multi_scale"]
+    assert ms[1] >= 0.68 and ms[1] >= all_windows["multi_scale"][1] + 0.15
+    assert ms[1] >= median_only["multi_scale"][1] + 0.5
+    assert ms[1] >= gated["single_scale_best"][1]
