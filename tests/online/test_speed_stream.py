@@ -9,7 +9,9 @@ query is the demo route's (driven at 0.7-1.3x the reference's speed) with a 30-f
 added. Measured: the answers are equal on every frame, the confidences to 5e-7; the
 reported speeds agree to 1e-5 on most frames but by up to 0.04-0.06 on a few, where
 float32 rounding of the costs moves the parabola that interpolates between grid speeds
-(the streaming rows come from one-row products); equal answers are asserted on all
+(the streaming rows come from one-row products); with windows of at most 8 frames where the
+speed changes, on 4 of about 330 frames by one grid step (two grid speeds giving the same
+answer at the same cost, the tie broken by rounding). Equal answers are asserted on all
 frames, so a rounding that flipped a step would show.
 """
 
@@ -75,7 +77,13 @@ def test_streamed_speed_search_equals_batch(parts, short_windows):
     known = torch.isfinite(match.speed)
     assert torch.equal(torch.isfinite(speed), known)
     gap = (speed[known] - match.speed[known]).abs()
-    assert float(gap.median()) < 1e-4 and float(gap.max()) < 0.1
+    assert float(gap.median()) < 1e-4
+    # Where two grid speeds give the same answer at the same cost (short windows showing the
+    # same frames), float32 rounding picks either: a gap of one grid step, on few frames.
+    big = gap > 0.1
+    assert int(big.sum()) <= 0.02 * int(known.sum())
+    ratio = torch.maximum(speed[known][big] / match.speed[known][big], match.speed[known][big] / speed[known][big])
+    assert bool((ratio <= 2 ** (1 / 8) * 1.001).all())
     assert bool((speed[known & (match.speed == 0)] == 0).all()) and int((match.speed == 0).sum()) >= 20
     # the speeds reported vary about the demo query's 0.7-1.3x, not pinned at 1
     lo, mid, hi = np.quantile(speed[known & (speed > 0)].numpy(), [0.05, 0.5, 0.95])
