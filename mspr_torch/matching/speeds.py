@@ -178,6 +178,15 @@ class SpeedSearch:
             )
         self.changing_max_frames = changing_max_frames
 
+    def short_scales(self, sizes: Sequence[int]) -> int | None:
+        """How many of the smallest windows (``sizes`` ascending, in frames) verify where the
+        speed changes: those of at most ``changing_max_frames``, the finest always. None where
+        nothing is left out (every window fits, no limit, no gate, or ``keep_grid``)."""
+        if self.changing_ratio is None or self.keep_grid or self.changing_max_frames is None:
+            return None
+        short = max(1, sum(1 for s in sizes if s <= self.changing_max_frames))
+        return short if short < len(sizes) else None
+
     @property
     def speeds(self) -> tuple[float, ...]:
         """The hypotheses: 1.0 first (when in range), then the others in increasing order."""

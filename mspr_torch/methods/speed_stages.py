@@ -62,21 +62,25 @@ def verify_stage(
     return SpeedStage(runs, match, winner, n_before + len(runs))
 
 
-def changing_scale_cap(changing: torch.Tensor, sizes: list[int], max_frames: int | None) -> torch.Tensor | None:
-    """(Q,) long, the most scales per query frame: where the speed changes, only windows of at most ``max_frames``.
+def changing_scale_cap(changing: torch.Tensor, short: int | None, n_scales: int) -> torch.Tensor | None:
+    """(Q,) long, the scales per query frame: ``short`` where the speed changes, all elsewhere.
 
     A window is matched along one straight line of the (Q, R) plane. Where the speed
     changes, the true path bends, and a long window's ends drift off any line by
     frames: its scale adds a confident wrong vote (on the demo route at 0.7-1.3x,
     96-frame windows alone reach AUC 0.43 where 24-frame windows reach 0.97).
-    None: no frame is capped (the finest scale always stays).
+
+    Args:
+        changing: (Q,) bool, :func:`~mspr_torch.matching.speed_changing`.
+        short: :meth:`~mspr_torch.matching.SpeedSearch.short_scales` (None: no limit).
+        n_scales: the scales of the hierarchy.
+
+    Returns:
+        None where no frame is limited.
     """
-    if max_frames is None or not bool(changing.any()):
+    if short is None or not bool(changing.any()):
         return None
-    short = max(1, sum(1 for s in sizes if s <= max_frames))
-    if short >= len(sizes):
-        return None
-    return torch.where(changing, torch.tensor(short), torch.tensor(len(sizes))).long()
+    return torch.where(changing, torch.tensor(short), torch.tensor(n_scales)).long()
 
 
 def search_speeds(
@@ -137,7 +141,7 @@ def search_speeds(
                                          settle=inputs.speed_profile_frames - 1)
                 grid = stage if bool(compete.any()) else None
                 if grid is not None and sizes is not None:
-                    cap = changing_scale_cap(compete, sizes, inputs.speed.changing_max_frames)
+                    cap = changing_scale_cap(compete, inputs.speed.short_scales(sizes), len(sizes))
                 if cap is not None:  # the grid again, its answers where the speed changes on short windows
                     grid = verify_stage([h for h, _ in stage.runs], verify, frame_match, inputs,
                                         stage.n_verified, max_scales=cap)
@@ -159,4 +163,3 @@ def search_speeds(
         winner = torch.where(pick == 0, stage.winner, grid.winner + len(stage.runs))
         stage = SpeedStage(stage.runs + grid.runs, both, winner, stage.n_verified)
     return stage
-

@@ -122,12 +122,9 @@ class StreamingSpeedSearch:
         self.speeds = search.speeds
         self.factors = search.refine_factors
         self.profile_frames = search.profile_frames
-        # where the profile changes, the profile's and the grid's answers use only the short windows
-        # (speed_stages.changing_scale_cap); None: every scale everywhere
-        self._short = None
-        if search.changing_ratio is not None and not search.keep_grid and search.changing_max_frames is not None:
-            short = max(1, sum(1 for s in self.sizes if s <= search.changing_max_frames))
-            self._short = short if short < len(self.sizes) else None
+        # where the profile changes, the profile's and the grid's answers use only this many
+        # smallest windows, as batch (speed_stages.changing_scale_cap); None: every scale everywhere
+        self._short = search.short_scales(self.sizes)
         self._ref_near_stop = None
         if search.profile_frames and search.stationary_ratio > 0:
             ref_still = stationary_frames(reference, search.stationary_ratio, search.stationary_window)

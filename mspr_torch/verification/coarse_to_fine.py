@@ -192,28 +192,30 @@ class CoarseToFine(nn.Module):
         final_cost = torch.full((n_win,), inf, dtype=dtype, device=dev)
         per_chunk = mt.windows_per_chunk()
         buffers = WorkBuffers()  # one pair for every chunk of every scale
-        for g in torch.unique(n_full).tolist():  # one hierarchy after the other (one without a limit)
-            group_sizes = full_sizes[:g]
-            for n_sc in self.hierarchy.scale_counts(min(g, len(scales))):
-                todo = torch.nonzero((n_avail == n_sc) & (n_full == g)).squeeze(1)
-                sub, sub_alpha = scales[:n_sc], alpha[:n_sc]
-                for c0 in range(0, todo.numel(), per_chunk):
-                    win = todo[c0 : c0 + per_chunk]  # (k,) window indices
-                    anc = anchors[win]
-                    rows = []  # per available scale (k, P_s) costs
-                    for si, (s, a) in enumerate(zip(sub, sub_alpha)):
-                        cost, best, arg, head = mt.window_best(
-                            s, anc - a, normalise_windows=self.rule.normalise_windows, buffers=buffers
-                        )
-                        hyp_start[si, win] = arg
-                        hyp_cost[si, win] = best
-                        hyp_head[si, win] = head
-                        rows.append(cost)
-                    chunk = WindowChunk(
-                        rows, hyp_start[:n_sc, win], tuple(sizes[:n_sc]), tuple(sub_alpha), group_sizes
+        groups = [  # (windows, scales they use, their hierarchy), one hierarchy after the other
+            (torch.nonzero((n_avail == n_sc) & (n_full == g)).squeeze(1), n_sc, full_sizes[:g])
+            for g in torch.unique(n_full).tolist()
+            for n_sc in self.hierarchy.scale_counts(min(g, len(scales)))
+        ]
+        for todo, n_sc, group_sizes in groups:
+            sub, sub_alpha = scales[:n_sc], alpha[:n_sc]
+            for c0 in range(0, todo.numel(), per_chunk):
+                win = todo[c0 : c0 + per_chunk]  # (k,) window indices
+                anc = anchors[win]
+                rows = []  # per available scale (k, P_s) costs
+                for si, (s, a) in enumerate(zip(sub, sub_alpha)):
+                    cost, best, arg, head = mt.window_best(
+                        s, anc - a, normalise_windows=self.rule.normalise_windows, buffers=buffers
                     )
-                    start, conf = self.rule.combine(chunk, self.hierarchy)
-                    final_start[win], final_cost[win] = start, conf
+                    hyp_start[si, win] = arg
+                    hyp_cost[si, win] = best
+                    hyp_head[si, win] = head
+                    rows.append(cost)
+                chunk = WindowChunk(
+                    rows, hyp_start[:n_sc, win], tuple(sizes[:n_sc]), tuple(sub_alpha), group_sizes
+                )
+                start, conf = self.rule.combine(chunk, self.hierarchy)
+                final_start[win], final_cost[win] = start, conf
         final_cost = self.rule.finalise(final_cost, n_avail, self.hierarchy)
         final_start = torch.where(torch.isfinite(final_cost), final_start, -1)
         ones = torch.ones(n_win, dtype=torch.float64, device=dev)
