@@ -63,6 +63,10 @@ speed_search:
   # ... and there sequence verification uses only the windows of at most this many frames
   # (a window follows one straight line; a long one cannot follow a changing speed). null: all.
   changing_max_frames: 48
+  # ... and the speed is changing too where the running median of the last this many frames'
+  # speed estimates departs from the profile by more than changing_ratio (the 144-frame
+  # median lags a speed that keeps changing). null: off.
+  changing_lag_frames: null
   # Multi-scale methods: the speed profile from a causal monotone alignment of the finest
   # scale's frames (alignment), or from each frame's best grid speed (grid, as above).
   profile: grid

@@ -39,8 +39,8 @@ batch_size: 512
 val_every: 5           # every 5th reference frame held out (20 %), with its views
 val_knn_k: 1
 shrinkage: [0.0, 0.25, 0.5, 0.75, 1.0]   # per head, chosen on validation; 0 is Euclidean
-patience: 3
-min_delta: 0.0
+patience: 2            # epochs without a val/knn_acc gain of at least min_delta before stopping:
+min_delta: 0.002       # 11 -> 7 epochs on the demo route, the heads table within 0.006 (README)
 shrinkage_by: head     # head | scale (offsets of a scale share one) | all
 anchor_views: all      # all | other (only the views' frames are anchors)
 use_training_traverses: true    # dataset.train_traverses: more traverses of the route, as views

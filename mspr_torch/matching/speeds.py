@@ -99,6 +99,10 @@ class SpeedSearch:
             always), for the profile's answers and the grid's that compete with them:
             a window is matched along a straight line, and a long one cannot follow a
             changing speed. None: every scale.
+        changing_lag_frames: with ``changing_ratio``, the speed is also changing where the
+            running median of the last this many frames' estimates departs from the profile
+            by more than the ratio: a 144-frame median lags a speed that keeps changing by
+            about half its window, and may stay flat while the vehicle slows. None: off.
     """
 
     def __init__(
@@ -121,6 +125,7 @@ class SpeedSearch:
         changing_ratio: float | None = 1.10,
         changing_frames: int = 150,
         changing_max_frames: int | None = 48,
+        changing_lag_frames: int | None = None,
     ) -> None:
         if when not in WHEN:
             raise ValueError(f"speed_search.when must be one of {WHEN}, got {when!r}")
@@ -177,6 +182,11 @@ class SpeedSearch:
                 f"speed_search.changing_max_frames must be an int >= 1 or null, got {changing_max_frames!r}"
             )
         self.changing_max_frames = changing_max_frames
+        if changing_lag_frames is not None and not (isinstance(changing_lag_frames, int) and changing_lag_frames >= 1):
+            raise ValueError(
+                f"speed_search.changing_lag_frames must be an int >= 1 or null, got {changing_lag_frames!r}"
+            )
+        self.changing_lag_frames = changing_lag_frames
 
     def short_scales(self, sizes: Sequence[int]) -> int | None:
         """How many of the smallest windows (``sizes`` ascending, in frames) verify where the
@@ -404,8 +414,11 @@ def speed_profile(speed: torch.Tensor, window: int, skip: torch.Tensor | None = 
     return torch.exp(out)
 
 
-def speed_changing(profile: torch.Tensor, ratio: float, window: int, settle: int = 0) -> torch.Tensor:
-    """Where a speed profile is changing: its range over the last ``window`` frames exceeds ``ratio``.
+def speed_changing(
+    profile: torch.Tensor, ratio: float, window: int, settle: int = 0, recent: torch.Tensor | None = None
+) -> torch.Tensor:
+    """Where a speed profile is changing: its range over the last ``window`` frames exceeds ``ratio``,
+    or (given ``recent``) the recent speed departs from it by more than ``ratio``.
 
     Args:
         profile: (Q,) positive speeds (e.g. :func:`speed_profile`).
@@ -413,6 +426,9 @@ def speed_changing(profile: torch.Tensor, ratio: float, window: int, settle: int
         window: W frames, the frame itself and the W - 1 before it (causal).
         settle: frames before this one are never changing and do not count in the range
             (a running median moves while its window fills, whatever the speed).
+        recent: optional (Q,) positive speeds over fewer frames (e.g. :func:`speed_profile`
+            of the same estimates over a shorter window): where ``max(recent / profile,
+            profile / recent)`` exceeds ``ratio``, the profile lags the speed.
 
     Returns:
         (Q,) bool.
@@ -420,6 +436,8 @@ def speed_changing(profile: torch.Tensor, ratio: float, window: int, settle: int
     v = profile.double().cpu()
     if v.ndim != 1:
         raise ValueError(f"profile must be a (Q,) tensor, got {tuple(v.shape)}")
+    if recent is not None and recent.shape != v.shape:
+        raise ValueError(f"recent must have the profile's shape {tuple(v.shape)}, got {tuple(recent.shape)}")
     out = torch.zeros(v.numel(), dtype=torch.bool)
     settle = max(0, int(settle))
     if v.numel() <= settle:
@@ -429,6 +447,9 @@ def speed_changing(profile: torch.Tensor, ratio: float, window: int, settle: int
     hi = torch.nn.functional.max_pool1d(padded[None, None], window, 1)[0, 0]
     lo = -torch.nn.functional.max_pool1d(-padded[None, None], window, 1)[0, 0]
     out[settle:] = hi > ratio * lo
+    if recent is not None:
+        r = recent.double().cpu()[settle:]
+        out[settle:] |= (r > ratio * s) | (s > ratio * r)
     return out
 
 

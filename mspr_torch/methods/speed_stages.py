@@ -137,8 +137,11 @@ def search_speeds(
             if inputs.speed.keep_grid:
                 grid, compete = stage, None
             elif inputs.speed.changing_ratio is not None and source == "grid":  # the alignment follows changes
+                recent = None
+                if inputs.speed.changing_lag_frames:  # the profile lagging the speed is a change too
+                    recent = speed_profile(estimate, inputs.speed.changing_lag_frames, skip=hold)
                 compete = speed_changing(profile, inputs.speed.changing_ratio, inputs.speed.changing_frames,
-                                         settle=inputs.speed_profile_frames - 1)
+                                         settle=inputs.speed_profile_frames - 1, recent=recent)
                 grid = stage if bool(compete.any()) else None
                 if grid is not None and sizes is not None:
                     cap = changing_scale_cap(compete, inputs.speed.short_scales(sizes), len(sizes))

@@ -153,6 +153,7 @@ class StreamingSpeedSearch:
         self._held_grid = [_Hypothesis(PseudoDistance(), self._held_speed(v)) for v in self.speeds]
         self._kept_log: list[float] = []  # log speed estimate of every frame not held
         self.profile: list[float] = []  # the speed profile, per frame (empty until the first estimate)
+        self.recent: list[float] = []  # the recent speed (changing_lag_frames), per frame; NaN unknown
         self._pending = 0  # frames before the first estimate (their profile is the first one)
         self._candidates = [_Hypothesis(PseudoDistance(), self._candidate_speed(f)) for f in self.factors]
         self._warned = False
@@ -206,8 +207,11 @@ class StreamingSpeedSearch:
         ratio, settle = self.search.changing_ratio, self.profile_frames - 1
         if ratio is None or f < settle:
             return False
-        recent = self.profile[max(settle, f - self.search.changing_frames + 1) : f + 1]
-        return max(recent) > ratio * min(recent)
+        window = self.profile[max(settle, f - self.search.changing_frames + 1) : f + 1]
+        if max(window) > ratio * min(window):
+            return True
+        recent = self.recent[f] if self.search.changing_lag_frames else math.nan
+        return recent > ratio * self.profile[f] or self.profile[f] > ratio * recent  # False on NaN
 
     def _held_now(self, f: int, raw: torch.Tensor) -> bool:
         """Whether frame f is held still (stationary_frames, then stops_to_hold, causally)."""
@@ -233,12 +237,14 @@ class StreamingSpeedSearch:
         """Append frame f's value of the speed profile (speed_profile(est, W, skip=held))."""
         estimate = interpolated_speed(matches, list(self.speeds))  # (1,)
         if held:
+            self.recent.append(self.recent[-1] if self.recent else math.nan)
             if self.profile:
                 self.profile.append(self.profile[-1])
             else:
                 self._pending += 1
             return
         self._kept_log.append(float(torch.log(estimate.double())[0]))
+        self.recent.append(self._median_speed(self.search.changing_lag_frames or 1))
         vals = torch.tensor(self._kept_log[-self.profile_frames :], dtype=torch.float64)
         vals = vals[torch.isfinite(vals)]
         if not vals.numel():
@@ -251,6 +257,12 @@ class StreamingSpeedSearch:
             self.profile.extend([value] * self._pending)
             self._pending = 0
         self.profile.append(value)
+
+    def _median_speed(self, window: int) -> float:
+        """exp of the median of the last ``window`` finite log estimates kept (NaN: none)."""
+        vals = torch.tensor(self._kept_log[-window:], dtype=torch.float64)
+        vals = vals[torch.isfinite(vals)]
+        return float(torch.exp(vals.median())) if vals.numel() else math.nan
 
     def _stage(
         self, hyps: list[_Hypothesis], f: int, rows: Sequence[torch.Tensor], limited: bool = False

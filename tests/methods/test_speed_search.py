@@ -240,8 +240,21 @@ def test_speed_changing_is_the_windowed_range():
             want[t] = bool(recent.max() > ratio * recent.min())
         assert torch.equal(got, want)
     assert not bool(speed_changing(profile, 1.15, 150, settle=400).any())
+    # the recent speed departing from the profile by more than the ratio (either way) is a change too
+    recent = profile * torch.exp(0.1 * torch.randn(300, generator=g, dtype=torch.float64))
+    recent[200] = float("nan")  # no recent estimate: no departure
+    got = speed_changing(profile, 1.1, 150, settle=143, recent=recent)
+    range_only = speed_changing(profile, 1.1, 150, settle=143)
+    departs = torch.maximum(recent / profile, profile / recent) > 1.1
+    departs[:143] = False
+    assert torch.equal(got, range_only | departs)
+    assert bool((got & ~range_only).any()) and bool(got[200]) == bool(range_only[200])
+    with pytest.raises(ValueError, match="recent"):
+        speed_changing(profile, 1.1, 150, recent=recent[:10])
     with pytest.raises(ValueError, match="changing_ratio"):
         SpeedSearch(changing_ratio=0.9)
+    with pytest.raises(ValueError, match="changing_lag_frames"):
+        SpeedSearch(changing_lag_frames=0)
 
 
 def test_the_grid_competes_where_the_speed_changes(traverses):
