@@ -24,7 +24,7 @@ from collections.abc import Sequence
 
 import torch
 
-DEFAULT_CHUNK_ROWS = 512
+DEFAULT_CHUNK_ROWS = 256
 
 
 def _check_dist(dist: torch.Tensor, length: int) -> None:
