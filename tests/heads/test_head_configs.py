@@ -67,7 +67,7 @@ def test_default_heads_config_trains_for_appearance_change():
     assert isinstance(settings.augment, ConditionAugment) and settings.augment.views == 2
     assert settings.loss.search == "nearest" and settings.loss.max_candidates == 32
     assert settings.shrinkage == (0.0, 0.25, 0.5, 0.75, 1.0)
-    assert (settings.val_every, settings.patience) == (5, 3)
+    assert (settings.val_every, settings.patience, settings.min_delta) == (5, 2, 0.002)
 
 
 def test_none_heads_config_learns_nothing():
