@@ -244,7 +244,8 @@ class StreamingSpeedSearch:
                 self._pending += 1
             return
         self._kept_log.append(float(torch.log(estimate.double())[0]))
-        self.recent.append(self._median_speed(self.search.changing_lag_frames or 1))
+        lag = self.search.changing_lag_frames
+        self.recent.append(self._median_speed(lag) if lag else math.nan)
         vals = torch.tensor(self._kept_log[-self.profile_frames :], dtype=torch.float64)
         vals = vals[torch.isfinite(vals)]
         if not vals.numel():
