@@ -79,14 +79,13 @@ class MultiScale(Method):
         hyps: list,
         inputs: MethodInputs,
         sizes: list[int],
-        max_scales: torch.Tensor | None = None,
+        scale_limit: torch.Tensor | None = None,
     ) -> list:
         """Verify every hypothesis: one MultiScaleMatch each.
 
         Every scale of a hypothesis sees the query resampled alike (one speed per
-        anchor), and at each frame all hypotheses use the same scales. ``max_scales``:
-        None, or (Q,) long per query frame, the hierarchy there
-        (``CoarseToFine``'s ``scale_limit``).
+        anchor), and at each frame all hypotheses use the same scales. ``scale_limit``:
+        None, or (Q,) long per query frame, the hierarchy there (``CoarseToFine``'s).
         """
         cap = None
         if len(hyps) > 1:
@@ -94,7 +93,7 @@ class MultiScale(Method):
             cap = common_scale_counts([h.steps for h in hyps], n_query, sizes, verifier.matcher.anchor)
         return [
             verifier(hyp.scales, hierarchy_sizes=sizes, max_scales=None if cap is None else hyp.per_step(cap),
-                     scale_limit=None if max_scales is None else hyp.per_step(max_scales))
+                     scale_limit=None if scale_limit is None else hyp.per_step(scale_limit))
             for hyp in hyps
         ]
 

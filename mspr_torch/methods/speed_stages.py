@@ -22,9 +22,9 @@ from mspr_torch.match import Match
 from mspr_torch.matching import best_per_frame, interpolated_speed, speed_changing, speed_profile
 from mspr_torch.methods.inputs import MethodInputs, SpeedHypothesis
 
-#: ``(hypotheses, max_scales) -> one result per hypothesis`` (the method's own verification);
-#: ``max_scales``: None, or (Q,) long, the most scales (the smallest first) the windows
-#: anchored at each query frame may use.
+#: ``(hypotheses, scale_limit) -> one result per hypothesis`` (the method's own verification);
+#: ``scale_limit``: None, or (Q,) long, the hierarchy (its smallest scales) that the windows
+#: anchored at each query frame are verified with (``CoarseToFine``'s ``scale_limit``).
 Verify = Callable[[list[SpeedHypothesis], "torch.Tensor | None"], list[Any]]
 #: ``(hypothesis, its result) -> Match over the Q query frames`` (the answers to compare).
 FrameMatch = Callable[[SpeedHypothesis, Any], Match]
@@ -53,10 +53,10 @@ def verify_stage(
     frame_match: FrameMatch,
     inputs: MethodInputs,
     n_before: int = 0,
-    max_scales: torch.Tensor | None = None,
+    scale_limit: torch.Tensor | None = None,
 ) -> SpeedStage:
-    """Verify ``hyps`` (with at most ``max_scales`` scales per query frame) and keep each frame's most confident answer."""
-    results = verify(hyps, max_scales)
+    """Verify ``hyps`` (with a hierarchy of ``scale_limit`` scales per query frame) and keep each frame's most confident answer."""
+    results = verify(hyps, scale_limit)
     runs = list(zip(hyps, results))
     match, winner = best_per_frame([frame_match(h, r) for h, r in runs], inputs.speed_smoothing)
     return SpeedStage(runs, match, winner, n_before + len(runs))
@@ -147,7 +147,7 @@ def search_speeds(
                     cap = changing_scale_cap(compete, inputs.speed.short_scales(sizes), len(sizes))
                 if cap is not None:  # the grid again, its answers where the speed changes on short windows
                     grid = verify_stage([h for h, _ in stage.runs], verify, frame_match, inputs,
-                                        stage.n_verified, max_scales=cap)
+                                        stage.n_verified, scale_limit=cap)
     if source in ("alignment", "both"):
         # one visual odometer for all scales: the finest scale's frames aligned monotonically
         fine = inputs.scales(embeddings)[0]
@@ -156,7 +156,7 @@ def search_speeds(
     if not candidates:
         return stage
     n_before = (0 if stage is None else stage.n_verified) + (0 if cap is None else len(grid.runs))
-    stage = verify_stage(candidates, verify, frame_match, inputs, n_before, max_scales=cap)
+    stage = verify_stage(candidates, verify, frame_match, inputs, n_before, scale_limit=cap)
     if grid is not None:  # the grid's own answers compete with the profile's (where the speed changes)
         rival = grid.match
         if compete is not None:  # elsewhere the grid's answers cannot win

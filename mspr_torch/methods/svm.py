@@ -82,7 +82,7 @@ class SVMArrays(Method):
         scores = [frame_scores(a, query, s.score) for a in arrays]  # per scale (Q', n_p)
         counts = [len(sizes)] + list(range(2, len(sizes)))
 
-        def verify(hyps: list, max_scales: torch.Tensor | None = None) -> list[dict[int, Match]]:
+        def verify(hyps: list, scale_limit: torch.Tensor | None = None) -> list[dict[int, Match]]:
             # search_speeds gets no sizes from here, so it never caps the scales
             out = []
             for hyp in hyps:
