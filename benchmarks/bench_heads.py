@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import dataclasses
 import functools
 import json
 import logging
@@ -68,9 +69,9 @@ def main() -> None:
     ap.add_argument("--max-candidates", type=int, default=64, help="impostor candidates K; 0: dense every step")
     ap.add_argument("--candidate-slack", type=float, default=1.0)
     ap.add_argument("--refresh-every", type=int, default=1, help="epochs between dense impostor searches")
-    ap.add_argument("--refresh-tolerance", type=float, default=1e-3,
+    ap.add_argument("--refresh-tolerance", type=float, default=None,
                     help="adapt the interval: double it while a set misses <= this fraction of active terms; "
-                         "negative: fixed --refresh-every")
+                         "negative: fixed --refresh-every (default 1e-3; with --heads, the preset's schedule)")
     ap.add_argument("--max-refresh-every", type=int, default=8)
     ap.add_argument("--heads", choices=["lmnn", "paper"], default=None,
                     help="train with conf/heads/<name>.yaml as the pipeline does (default scales, 20 heads; "
@@ -95,6 +96,10 @@ def main() -> None:
 
         node = OmegaConf.load(Path(__file__).resolve().parent.parent / "conf" / "heads" / f"{args.heads}.yaml")
         settings = instantiate(node)
+        if args.refresh_tolerance is not None:  # the schedule of the preset, adapted as asked
+            settings = dataclasses.replace(settings, refresh=RefreshSchedule(
+                every=args.refresh_every, tolerance=None if args.refresh_tolerance < 0 else args.refresh_tolerance,
+                max_every=max(args.refresh_every, args.max_refresh_every)))
         if settings.augment is not None:
             g = torch.Generator().manual_seed(1)
             views = torch.stack([1.2 * x.cpu() + 0.5 * torch.randn(x.shape, generator=g)
@@ -113,8 +118,8 @@ def main() -> None:
     if not preset:
         loss = LMNNLoss(k_targets=3, max_candidates=args.max_candidates or None,
                         candidate_slack=args.candidate_slack)
-        refresh = RefreshSchedule(every=args.refresh_every,
-                                  tolerance=None if args.refresh_tolerance < 0 else args.refresh_tolerance,
+        tolerance = 1e-3 if args.refresh_tolerance is None else args.refresh_tolerance
+        refresh = RefreshSchedule(every=args.refresh_every, tolerance=None if tolerance < 0 else tolerance,
                                   max_every=max(args.refresh_every, args.max_refresh_every))
         adam = functools.partial(torch.optim.Adam, lr=args.lr)
         settings = HeadTraining(loss=loss, refresh=refresh, optimizer=adam, batch_size=args.batch_size,

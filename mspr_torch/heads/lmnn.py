@@ -118,7 +118,7 @@ class LMNNLoss(nn.Module):
         Args:
             emb: (H, N, E) embeddings on the current metric.  labels: (H, N) long.
             targets: (H, N, k) long.  previous: (H, N, K') candidates used until now
-                (radius search: measures how stale they had become).
+                (measures how stale they had become: ``n_missed_previous``).
             database: (N,) bool, the frames that may be impostors; None: all. Only the
                 nearest search takes it.
 
@@ -128,7 +128,8 @@ class LMNNLoss(nn.Module):
         """
         if self.search == "nearest":
             return select_nearest_impostors(
-                emb, labels, targets, self.margin, self.max_candidates, database, self.max_chunk_elements
+                emb, labels, targets, self.margin, self.max_candidates, database, self.max_chunk_elements,
+                previous=previous,
             )
         if database is not None:
             raise ValueError("an impostor database needs LMNNLoss(search='nearest')")

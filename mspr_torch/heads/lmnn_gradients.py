@@ -12,7 +12,7 @@ to autograd). Two kernels:
 * :func:`candidate_value_and_grad`: impostors restricted to candidates
   (:func:`.neighbours.select_impostor_candidates`). Inner products come from one
   sampled sparse product on the (anchor, target or candidate) pattern and the gradient
-  from one sparse-dense product, so a step costs O(H A (k + K) E) and never forms an
+  from two compressed-sparse-row products (W and W^T), so a step costs O(H A (k + K) E) and never forms an
   (H, A, k + K, E) block.
 """
 
@@ -130,7 +130,7 @@ def candidate_value_and_grad(
     (H A, H N) pattern over the flattened heads. Their inner products come from one
     sampled matrix product (``sampled_addmm``, d = |e_a|^2 + |e_b|^2 - 2 e_a.e_b, the
     form of the dense path), and the gradient of sum_ab w_ab |e_a - e_b|^2 is
-    2 (diag(rowsum + colsum) - W - W^T) E with one sparse-dense product, so no
+    2 (diag(rowsum + colsum) - W - W^T) E with two CSR products, so no
     (H, A, k + K, E) block is ever formed. ``max_chunk_elements`` bounds one
     (H, A, k, K) block of hinges.
     """
@@ -143,7 +143,7 @@ def candidate_value_and_grad(
     sq = (emb * emb).sum(-1).reshape(-1)  # (H*N,)
     head_off = (torch.arange(h, device=dev) * n).view(h, 1, 1)  # row of frame 0 of each head
     diag = emb.new_zeros(h * n) if need_grad else None  # rowsum + colsum of W
-    pair_rows, pair_cols, pair_w = [], [], []
+    anchor_rows, row_counts, pair_cols, pair_w = [], [], [], []  # W's rows: one per (head, anchor)
     rows = max(1, max_chunk_elements // max(1, h * (k + kc) * max(1, k)))
     for start in range(0, anchors.numel(), rows):
         ac = anchors[start : start + rows]  # (A,)
@@ -182,16 +182,52 @@ def candidate_value_and_grad(
                        -push_weight * act_f.sum(-2)], dim=2)[valid]  # (nnz,) weight of each pair
         diag.index_add_(0, rows_v, w)
         diag.index_add_(0, cols_v, w)
-        pair_rows.append(rows_v)
+        anchor_rows.append(row.reshape(-1))
+        row_counts.append(counts)
         pair_cols.append(cols_v)
         pair_w.append(w)
     scale = 1.0 / max(1, anchors.numel())
     if not need_grad:
         return loss * scale, None
-    r, c, w = torch.cat(pair_rows), torch.cat(pair_cols), torch.cat(pair_w)
-    # W + W^T over the flattened heads (duplicates are summed), times E
-    sym = torch.sparse_coo_tensor(torch.stack([torch.cat([r, c]), torch.cat([c, r])]), torch.cat([w, w]),
-                                  (h * n, h * n), check_invariants=False)
-    # 2 scale (diag(rowsum + colsum) - W - W^T) E, in one pass plus one sparse product
-    grad = torch.sparse.addmm(flat * (2.0 * scale * diag).unsqueeze(-1), sym, flat, alpha=-2.0 * scale)
+    grad = flat * (2.0 * scale * diag).unsqueeze(-1)  # 2 scale diag(rowsum + colsum) E
+    _subtract_pair_products(grad, torch.cat(anchor_rows), torch.cat(row_counts), torch.cat(pair_cols),
+                            torch.cat(pair_w), flat, 2.0 * scale)
     return loss * scale, grad.view(h, n, e)
+
+
+def _subtract_pair_products(
+    out: torch.Tensor,
+    anchor_rows: torch.Tensor,
+    counts: torch.Tensor,
+    cols: torch.Tensor,
+    w: torch.Tensor,
+    flat: torch.Tensor,
+    alpha: float,
+) -> None:
+    """out -= alpha (W + W^T) flat, W given row by row as compressed sparse rows.
+
+    W has one row per (head, anchor) of the chunks, in order, holding its pairs: the
+    layout the chunks produce, so W is compressed rows as it stands and W^T needs one
+    sort of the columns. Two CSR products (MKL / cuSPARSE) replace a COO product, which
+    coalesces (sorts and sums duplicates of) all 2 nnz entries first: about half the time.
+
+    Args:
+        out: (M, E) accumulated in place (M = H N flattened frames).
+        anchor_rows: (R,) long row of ``flat`` of each of W's rows.
+        counts: (R,) long pairs in each of W's rows; the pairs are in row order.
+        cols: (nnz,) long column (row of ``flat``) of each pair.  w: (nnz,) weights.
+        flat: (M, E) the embeddings.  alpha: the factor.
+    """
+    m, r = flat.shape[0], anchor_rows.numel()
+    crow = torch.zeros(r + 1, dtype=torch.long, device=flat.device)
+    crow[1:] = torch.cumsum(counts, 0)
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", ".*Sparse CSR tensor support is in beta.*")
+        rows_w = torch.sparse_csr_tensor(crow, cols, w, size=(r, m), check_invariants=False)
+        out.index_add_(0, anchor_rows, torch.sparse.mm(rows_w, flat), alpha=-alpha)  # W flat, on W's rows
+        order = torch.argsort(cols)  # W^T by rows: the pairs grouped by column
+        crow_t = torch.zeros(m + 1, dtype=torch.long, device=flat.device)
+        crow_t[1:] = torch.cumsum(torch.bincount(cols, minlength=m), 0)
+        which = torch.repeat_interleave(torch.arange(r, device=flat.device), counts)  # (nnz,) W's row of each pair
+        cols_w = torch.sparse_csr_tensor(crow_t, which[order], w[order], size=(m, r), check_invariants=False)
+        out.sub_(torch.sparse.mm(cols_w, flat[anchor_rows]), alpha=alpha)  # W^T flat

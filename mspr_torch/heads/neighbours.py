@@ -292,6 +292,36 @@ def select_impostor_candidates(
     )
 
 
+def _field_members(db_labels: torch.Tensor, anchor_labels: torch.Tensor) -> torch.Tensor | None:
+    """The database columns of every place field, for masking an anchor's own field by index.
+
+    A comparison of every anchor's label with every column costs a pass over the
+    (H, A, D) block; a field holds at most F << D columns.
+
+    Args:
+        db_labels: (H, D) long labels 0..n_labels-1 of the database columns.
+        anchor_labels: (H, N) long labels of the anchors.
+
+    Returns:
+        (H, n_labels, F) long column indices of each field's members, padded with the
+        field's first member (masking it twice is harmless); None when some anchor's
+        field has no member, which the caller then masks by comparison.
+    """
+    h, d = db_labels.shape
+    if d == 0:
+        return None
+    n_labels = int(max(db_labels.max(), anchor_labels.max())) + 1
+    counts = torch.zeros(h, n_labels, dtype=torch.long, device=db_labels.device)
+    counts.scatter_add_(1, db_labels, torch.ones_like(db_labels))  # (H, n_labels)
+    if bool((counts.gather(1, anchor_labels) == 0).any()):
+        return None
+    f = int(counts.max())
+    order = torch.sort(db_labels, dim=1, stable=True).indices  # (H, D) columns grouped by field
+    first = (torch.cumsum(counts, 1) - counts).clamp_max(d - 1)  # (H, n_labels) each field's first sorted position
+    slot = torch.arange(f, device=db_labels.device).clamp_max((counts.unsqueeze(-1) - 1).clamp_min(0))
+    return order.gather(1, (first.unsqueeze(-1) + slot).view(h, -1)).view(h, n_labels, f)  # (H, n_labels, F)
+
+
 @torch.no_grad()
 def select_nearest_impostors(
     emb: torch.Tensor,
@@ -301,6 +331,7 @@ def select_nearest_impostors(
     max_candidates: int,
     database: torch.Tensor | None = None,
     max_chunk_elements: int = DEFAULT_CHUNK_ELEMENTS,
+    previous: torch.Tensor | None = None,
 ) -> ImpostorCandidates:
     """The ``max_candidates`` nearest impostors of every (head, frame), among ``database`` frames.
 
@@ -310,6 +341,9 @@ def select_nearest_impostors(
     candidate lies outside the radius max_j d(i, j) + margin; the rows where it does
     not are counted in ``n_overflow`` (their farthest active impostors are dropped,
     as when the cap of the radius search is hit). ``n_missed`` is not counted (None).
+    With ``previous``, ``n_missed_previous`` counts the active terms of the new set
+    whose impostor the previous set lacked: how stale that set had become, which the
+    adaptive refresh schedule reads.
 
     Args:
         emb: (H, N, E) embeddings on the current metric.  labels: (H, N) long.
@@ -319,6 +353,7 @@ def select_nearest_impostors(
         database: (N,) bool, the frames that may be impostors (e.g. the original
             reference frames, with augmented views only as anchors); None: all frames.
         max_chunk_elements: size of one (H, A, D) distance block.
+        previous: (H, N, K') the candidates in use until now, for ``n_missed_previous``.
 
     Returns:
         :class:`ImpostorCandidates` with (H, N, K) ``index`` (-1 where a frame has fewer
@@ -345,10 +380,17 @@ def select_nearest_impostors(
     kk = min(max_candidates, db.numel())
     inf = float("inf")
     out = torch.full((h, n, kk), -1, dtype=torch.long, device=dev)
-    n_active, n_overflow = 0, 0
+    n_active, n_overflow, n_missed_prev = 0, 0, 0
+    if previous is not None:
+        if previous.ndim == 2:
+            previous = previous.unsqueeze(0)  # (N, K') -> (1, N, K')
+        if tuple(previous.shape[:2]) != (h, n):
+            raise ValueError(f"previous must be (H, N, K') with (H, N) = ({h}, {n}), got {tuple(previous.shape)}")
+        previous = previous.to(dev)
     sq = (emb * emb).sum(-1)  # (H, N)
     db_emb_t = emb[:, db].transpose(1, 2)  # (H, E, D)
     db_lab = labels[:, db]  # (H, D)
+    members = _field_members(db_lab, labels)  # (H, n_labels, F) database columns of each field, or None
     chunk = max(1, max_chunk_elements // max(1, h * db.numel()))
     for start in range(0, n, chunk):
         ac = torch.arange(start, min(n, start + chunk), device=dev)  # (A,)
@@ -359,7 +401,11 @@ def select_nearest_impostors(
         e_t = emb.gather(1, tgt.clamp_min(0).reshape(h, -1, 1).expand(-1, -1, emb.shape[-1]))
         d_t = ((emb[:, ac].unsqueeze(2) - e_t.view(h, ac.numel(), -1, emb.shape[-1])) ** 2).sum(-1)
         d_t = torch.where(valid, d_t, d_t.new_tensor(-inf))  # (H, A, k); invalid: no hinge
-        d.masked_fill_(labels[:, ac, None] == db_lab[:, None, :], inf)  # only impostors
+        if members is not None:  # only impostors: the anchor's own field out, by index
+            own = members.gather(1, labels[:, ac, None].expand(-1, -1, members.shape[-1]))  # (H, A, F)
+            d.scatter_(2, own, inf)
+        else:
+            d.masked_fill_(labels[:, ac, None] == db_lab[:, None, :], inf)
         val, pos = d.topk(kk, dim=2, largest=False)  # (H, A, K), nearest first
         val = val + sq_a.unsqueeze(-1)
         idx = db[pos]
@@ -369,12 +415,15 @@ def select_nearest_impostors(
         thr = (d_t + margin).unsqueeze(2)  # (H, A, 1, k)
         act = (val.unsqueeze(-1) < thr) & (idx >= 0).unsqueeze(-1)  # (H, A, K, k)
         n_active += int(act.sum())
+        if previous is not None:  # a row's K new candidates against its K' previous ones
+            was = (idx.unsqueeze(-1) == previous[:, ac].unsqueeze(2)).any(-1)  # (H, A, K)
+            n_missed_prev += int((act.sum(-1) * ~was).sum())
         radius = d_t.amax(-1) + margin  # (H, A)
         n_overflow += int(((val[..., -1] < radius) & (idx[..., -1] >= 0)).sum())
     return ImpostorCandidates(
         index=out[0] if squeeze else out.contiguous(),
         n_active=n_active,
         n_missed=None,
-        n_missed_previous=None,
+        n_missed_previous=n_missed_prev if previous is not None else None,
         n_overflow=n_overflow,
     )

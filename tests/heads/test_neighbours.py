@@ -153,3 +153,29 @@ def test_nearest_impostors_match_loop_and_count_overflow():
             overflow += bool(d_t) and len(kept) == 4 and kept[-1] < max(d_t) + 1.0
     assert (found.n_active, found.n_overflow, found.n_missed) == (active, overflow, None)
     assert set(found.index[found.index >= 0].tolist()) <= set(database.nonzero().squeeze(1).tolist())
+
+
+def test_nearest_impostors_with_a_field_outside_the_database_and_staleness_like_a_loop():
+    g = torch.Generator().manual_seed(6)
+    emb = torch.randn(2, 24, 3, generator=g, dtype=torch.float64)
+    labels = torch.stack([torch.arange(24) // 4, torch.arange(24) // 8])
+    database = torch.ones(24, dtype=torch.bool)
+    database[4:8] = False  # head 0's field 1 has no database frame (its own field is masked by comparison)
+    x_targets = torch.stack([select_target_neighbours(emb[h], labels[h], 2) for h in range(2)])
+    previous = torch.randint(-1, 24, (2, 24, 3), generator=g)
+    found = select_nearest_impostors(emb, labels, x_targets, margin=1.0, max_candidates=3, database=database,
+                                     max_chunk_elements=40, previous=previous)
+    missed = 0
+    for h in range(2):
+        assert torch.equal(found.index[h], loop_nearest_impostors(emb[h], labels[h], x_targets[h], 3, database))
+        for i in range(24):
+            d_t = [float(((emb[h, i] - emb[h, j]) ** 2).sum()) for j in x_targets[h, i] if j >= 0]
+            for j in found.index[h, i].tolist():
+                if j >= 0 and j not in previous[h, i].tolist():
+                    d_l = float(((emb[h, i] - emb[h, j]) ** 2).sum())
+                    missed += sum(d_l < dt + 1.0 for dt in d_t)
+    assert missed > 0
+    assert found.n_missed_previous == missed
+    assert select_nearest_impostors(emb, labels, x_targets, 1.0, 3, database).n_missed_previous is None
+    with pytest.raises(ValueError, match="previous must be"):
+        select_nearest_impostors(emb, labels, x_targets, 1.0, 3, database, previous=previous[:, :5])
