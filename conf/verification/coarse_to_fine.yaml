@@ -10,6 +10,8 @@ rule:
   fine_margin: 2
   restrict: true            # search only the coarse candidate ranges (false: all starts)
   length_exponent: 1.0      # scale weights S^e: 0 equal, 0.5 sqrt S, 1 S
+  position_frames: 0        # r > 0: windows of <= position_max_window frames re-pick the answer
+  position_max_window: 24   # within r frames of the fused best (a long window at a slightly wrong speed misplaces its end)
 hierarchy:
   _target_: mspr_torch.verification.PartialHierarchy
   confidence:

@@ -177,17 +177,32 @@ class FusedRule(CombinationRule):
             margin of a couple of frames keeps one-frame offsets reachable.
         restrict: search only the coarse candidate ranges (True) or all starts.
         length_exponent: e of the scale weights S^e: 0 equal, 0.5 sqrt S, 1 S.
+        position_frames: 0: the answer is the fused score's best start. r > 0: the
+            scales of at most ``position_max_window`` frames re-pick the start within
+            r frames of it (their own fused score; the confidence stays the fused score
+            of all scales, read at the start picked). A window matched at a speed a few
+            per cent off fits best with its middle on the true path, so its end, the
+            answer, is off by about S/2 times the speed error: frames for a 96-frame
+            window, a fraction of one for a short one.
+        position_max_window: the longest window (frames) that places the answer.
     """
 
     name = "fused"
     normalise_windows = True
 
-    def __init__(self, *, fine_margin: int = 2, restrict: bool = True, length_exponent: float = 1.0) -> None:
+    def __init__(self, *, fine_margin: int = 2, restrict: bool = True, length_exponent: float = 1.0,
+                 position_frames: int = 0, position_max_window: int = 24) -> None:
         super().__init__(fine_margin=fine_margin)
         if not 0.0 <= float(length_exponent) <= 4.0:
             raise ValueError(f"length_exponent must be in [0, 4], got {length_exponent!r}")
+        if int(position_frames) < 0 or int(position_frames) != position_frames:
+            raise ValueError(f"position_frames must be an integer >= 0, got {position_frames!r}")
+        if int(position_max_window) < 1:
+            raise ValueError(f"position_max_window must be >= 1 frame, got {position_max_window!r}")
         self.restrict = bool(restrict)
         self.length_exponent = float(length_exponent)
+        self.position_frames = int(position_frames)
+        self.position_max_window = int(position_max_window)
 
     def raw_weights(self, sizes: Sequence[int]) -> list[float]:
         """Unnormalised weight S^e of each scale."""
@@ -212,8 +227,43 @@ class FusedRule(CombinationRule):
             in_range = self.candidate_ranges(fused.shape[1], chunk.hyp, chunk.sizes)
             fused = torch.where(in_range.any(0), fused, torch.full_like(fused, float("inf")))
         best, arg = fused.min(dim=1)
+        if self.position_frames:
+            arg, best = self._placed_by_short_windows(fused, best, arg, chunk, weights)
         best = self.calibrate(best, arg, chunk, weights, hierarchy)
         return torch.where(torch.isfinite(best), arg, -1), best
+
+    def _placed_by_short_windows(
+        self,
+        fused: torch.Tensor,
+        best: torch.Tensor,
+        arg: torch.Tensor,
+        chunk: WindowChunk,
+        weights: Sequence[float],
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """The answers re-placed within ``position_frames`` of ``arg`` by the short scales.
+
+        Args:
+            fused: (k, P1) fused scores of all scales (+inf outside the searched starts).
+            best: (k,) their minima at ``arg`` (k,) long.
+            chunk: the windows.  weights: the scales' weights, summing to 1.
+
+        Returns:
+            ((k,) long starts, (k,) the fused scores there), unchanged where no scale is
+            short or every scale is.
+        """
+        short = [i for i, s in enumerate(chunk.sizes) if s <= self.position_max_window]
+        if not short or len(short) == len(chunk.sizes):
+            return arg, best
+        total = sum(weights[i] for i in short)
+        placing = fused_scores([chunk.rows[i] for i in short], [chunk.alpha[i] for i in short],
+                               [weights[i] / total for i in short])  # (k, P1)
+        starts = torch.arange(fused.shape[1], device=fused.device)
+        near = (starts[None] - arg[:, None]).abs() <= self.position_frames  # (k, P1)
+        placing = torch.where(near & torch.isfinite(fused), placing, torch.full_like(placing, float("inf")))
+        moved = placing.argmin(dim=1)
+        found = torch.isfinite(best)  # rows without an answer stay as they are
+        arg = torch.where(found, moved, arg)
+        return arg, torch.where(found, fused.gather(1, arg[:, None]).squeeze(1), best)
 
     def calibrate(
         self,
@@ -242,7 +292,8 @@ class FusedRule(CombinationRule):
 
     def __repr__(self) -> str:
         return (f"{type(self).__name__}(fine_margin={self.fine_margin}, restrict={self.restrict}, "
-                f"length_exponent={self.length_exponent})")
+                f"length_exponent={self.length_exponent}, position_frames={self.position_frames}, "
+                f"position_max_window={self.position_max_window})")
 
 
 class AgreementFusedRule(FusedRule):

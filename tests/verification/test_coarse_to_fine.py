@@ -156,6 +156,48 @@ def test_fused_mode_equals_loop():
         assert float(out.match.cost[a]) == pytest.approx(best)
 
 
+def test_fused_answer_placed_by_the_short_windows_equals_loop():
+    # the query runs at 1.25x, matched at equal speed: the 6-frame window's end drifts
+    g = torch.Generator().manual_seed(0)
+    ref = torch.randn(2, 34, 3, generator=g, dtype=torch.float64)
+    truth = (2 + 1.25 * torch.arange(20)).long()
+    query = ref[:, truth] + 0.5 * torch.randn(2, 20, 3, generator=g, dtype=torch.float64)
+    sizes = [3, 6]
+    rule = FusedRule(fine_margin=1, length_exponent=0.0, position_frames=2, position_max_window=3)
+    out = CoarseToFine(rule=rule, hierarchy=FullHierarchy())([ScaleEmbeddings(s, query, ref) for s in sizes])
+    plain = verifier(mode="fused", fine_margin=1, scale_weights="equal", partial=False)(
+        [ScaleEmbeddings(s, query, ref) for s in sizes])
+
+    def zrow(w, s):
+        per_head = []
+        for h in range(2):
+            row = torch.tensor([window_cost(query[h : h + 1], ref[h : h + 1], w, p, s)
+                                for p in range(ref.shape[1] - s + 1)], dtype=torch.float64)
+            per_head.append((row - row.mean()) / row.std(unbiased=False))
+        return torch.stack(per_head).min(0).values
+
+    moved = 0
+    for a in range(7, 20):
+        z1, z2 = zrow(a - 2, 3), zrow(a - 5, 6)
+        pc = int(z2.argmin())
+        fused = {p: 0.5 * float(z1[p] + z2[p - 3]) for p in range(len(z1))
+                 if pc - 1 <= p <= pc + 6 - 3 + 1 and 0 <= p - 3 < len(z2)}
+        arg = min(fused, key=fused.get)
+        # the fine scale alone re-picks the start within 2 frames; the confidence is the fused score there
+        placed = min((p for p in fused if abs(p - arg) <= 2), key=lambda p: float(z1[p]))
+        assert int(out.match.index[a]) == placed + 2
+        assert float(out.match.cost[a]) == pytest.approx(fused[placed])
+        assert int(plain.match.index[a]) == arg + 2
+        moved += placed != arg
+    assert moved > 0  # the option changes answers here, and brings them nearer the truth
+    err = lambda m: (m.index[7:] - truth[7:]).abs().float().mean()  # noqa: E731
+    assert err(out.match) < err(plain.match)
+    with pytest.raises(ValueError, match="position_frames"):
+        FusedRule(position_frames=-1)
+    with pytest.raises(ValueError, match="position_max_window"):
+        FusedRule(position_frames=2, position_max_window=0)
+
+
 def test_single_scale_is_plain_recognition():
     query, ref = small_problem()
     emb = ScaleEmbeddings(5, query, ref)
