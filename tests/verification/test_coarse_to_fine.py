@@ -127,6 +127,16 @@ def test_coherence_mode_equals_loop():
     assert (out.match.index[:7] == -1).all()
 
 
+def z_row(query, ref, w, size):
+    """The fused rule's per-window row: each head's window costs z-scored over starts, min over heads."""
+    per_head = []
+    for h in range(query.shape[0]):
+        row = torch.tensor([window_cost(query[h : h + 1], ref[h : h + 1], w, p, size)
+                            for p in range(ref.shape[1] - size + 1)], dtype=torch.float64)
+        per_head.append((row - row.mean()) / row.std(unbiased=False))
+    return torch.stack(per_head).min(0).values
+
+
 def test_fused_mode_equals_loop():
     query, ref = small_problem(seed=5, n=20)
     sizes = [3, 6]
@@ -134,16 +144,8 @@ def test_fused_mode_equals_loop():
         [ScaleEmbeddings(s, query, ref) for s in sizes]
     )
 
-    def zrow(w, s):
-        per_head = []
-        for h in range(2):
-            row = torch.tensor([window_cost(query[h : h + 1], ref[h : h + 1], w, p, s)
-                                for p in range(ref.shape[1] - s + 1)], dtype=torch.float64)
-            per_head.append((row - row.mean()) / row.std(unbiased=False))
-        return torch.stack(per_head).min(0).values
-
     for a in (8, 14, 19):
-        z1, z2 = zrow(a - 2, 3), zrow(a - 5, 6)
+        z1, z2 = z_row(query, ref, a - 2, 3), z_row(query, ref, a - 5, 6)
         pc = int(z2.argmin())
         best, arg = float("inf"), -1
         for p in range(len(z1)):
@@ -168,17 +170,9 @@ def test_fused_answer_placed_by_the_short_windows_equals_loop():
     plain = verifier(mode="fused", fine_margin=1, scale_weights="equal", partial=False)(
         [ScaleEmbeddings(s, query, ref) for s in sizes])
 
-    def zrow(w, s):
-        per_head = []
-        for h in range(2):
-            row = torch.tensor([window_cost(query[h : h + 1], ref[h : h + 1], w, p, s)
-                                for p in range(ref.shape[1] - s + 1)], dtype=torch.float64)
-            per_head.append((row - row.mean()) / row.std(unbiased=False))
-        return torch.stack(per_head).min(0).values
-
     moved = 0
     for a in range(7, 20):
-        z1, z2 = zrow(a - 2, 3), zrow(a - 5, 6)
+        z1, z2 = z_row(query, ref, a - 2, 3), z_row(query, ref, a - 5, 6)
         pc = int(z2.argmin())
         fused = {p: 0.5 * float(z1[p] + z2[p - 3]) for p in range(len(z1))
                  if pc - 1 <= p <= pc + 6 - 3 + 1 and 0 <= p - 3 < len(z2)}
