@@ -391,11 +391,17 @@ def select_nearest_impostors(
     db_emb_t = emb[:, db].transpose(1, 2)  # (H, E, D)
     db_lab = labels[:, db]  # (H, D)
     members = _field_members(db_lab, labels)  # (H, n_labels, F) database columns of each field, or None
+    # Heads that all embed alike (the identity start of training) share one distance block:
+    # one head's product, copied to the others, gives the same values bit for bit.
+    shared = h > 1 and all(torch.equal(emb[0], emb[i]) for i in range(1, h))
     chunk = max(1, max_chunk_elements // max(1, h * db.numel()))
     for start in range(0, n, chunk):
         ac = torch.arange(start, min(n, start + chunk), device=dev)  # (A,)
         sq_a = sq[:, ac]  # (H, A)
-        d = torch.baddbmm(sq[:, None, db], emb[:, ac], db_emb_t, alpha=-2.0)  # (H, A, D), minus |e_i|^2
+        if shared:
+            d = torch.baddbmm(sq[:1, None, db], emb[:1, ac], db_emb_t[:1], alpha=-2.0).expand(h, -1, -1).clone()
+        else:
+            d = torch.baddbmm(sq[:, None, db], emb[:, ac], db_emb_t, alpha=-2.0)  # (H, A, D), minus |e_i|^2
         tgt = targets[:, ac]  # (H, A, k)
         valid = tgt >= 0
         e_t = emb.gather(1, tgt.clamp_min(0).reshape(h, -1, 1).expand(-1, -1, emb.shape[-1]))

@@ -179,3 +179,16 @@ def test_nearest_impostors_with_a_field_outside_the_database_and_staleness_like_
     assert select_nearest_impostors(emb, labels, x_targets, 1.0, 3, database).n_missed_previous is None
     with pytest.raises(ValueError, match="previous must be"):
         select_nearest_impostors(emb, labels, x_targets, 1.0, 3, database, previous=previous[:, :5])
+
+
+def test_nearest_impostors_of_identical_heads_share_one_block_like_a_loop():
+    g = torch.Generator().manual_seed(7)
+    one = torch.randn(20, 3, generator=g, dtype=torch.float64)
+    emb = one.expand(3, -1, -1).contiguous()  # heads at their common start
+    labels = torch.stack([torch.arange(20) // 4, torch.arange(20) // 5, torch.arange(20) // 10])
+    database = torch.arange(20) % 4 != 3
+    x_targets = torch.stack([select_target_neighbours(one, labels[h], 2, allowed=database) for h in range(3)])
+    found = select_nearest_impostors(emb, labels, x_targets, 1.0, 3, database, max_chunk_elements=30)
+    for h in range(3):  # one shared distance block, each head's own fields masked
+        assert torch.equal(found.index[h], loop_nearest_impostors(emb[h], labels[h], x_targets[h], 3, database))
+    assert not torch.equal(found.index[0], found.index[2])
