@@ -246,14 +246,12 @@ class StreamingSpeedSearch:
         self._kept_log.append(float(torch.log(estimate.double())[0]))
         lag = self.search.changing_lag_frames
         self.recent.append(self._median_speed(lag) if lag else math.nan)
-        vals = torch.tensor(self._kept_log[-self.profile_frames :], dtype=torch.float64)
-        vals = vals[torch.isfinite(vals)]
-        if not vals.numel():
+        value = self._median_speed(self.profile_frames)
+        if math.isnan(value):
             if self.profile:
                 raise RuntimeError("speed profile lost its estimate")  # batch would resample along NaN
             self._pending += 1
             return
-        value = float(torch.exp(vals.median()))
         if not self.profile:  # frames before the first estimate take it
             self.profile.extend([value] * self._pending)
             self._pending = 0
