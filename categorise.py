@@ -10,10 +10,12 @@ from omegaconf import DictConfig
 
 import mspr_torch.pipeline as pipeline
 from mspr_torch.categorise import run_categorisation
+from mspr_torch.matmul import set_cpu_matmul
 
 
 @hydra.main(version_base="1.3", config_path="conf", config_name="categorise")
 def main(cfg: DictConfig) -> float:
+    set_cpu_matmul(str(cfg.get("cpu_matmul", "auto")))
     result = run_categorisation(
         instantiate(cfg.dataset),
         instantiate(cfg.features.backbone),

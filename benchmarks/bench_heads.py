@@ -37,6 +37,7 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+from mspr_torch import matmul  # noqa: E402
 from mspr_torch.heads import HeadBank, LMNNLoss  # noqa: E402
 from mspr_torch.scales import build_tilings, make_scales  # noqa: E402
 from mspr_torch.training import (  # noqa: E402
@@ -77,8 +78,11 @@ def main() -> None:
                     help="train with conf/heads/<name>.yaml as the pipeline does (default scales, 20 heads; "
                          "lmnn: 2 views per frame, a gain and noise standing in for augmented renderings); "
                          "3,576 frames x 96-d unless given")
+    ap.add_argument("--cpu-matmul", default="auto", choices=matmul.BACKENDS,
+                    help="library of large CPU products (mspr_torch.matmul): searches and validation")
     args = ap.parse_args()
     logging.basicConfig(level=logging.WARNING)
+    matmul.set_cpu_matmul(args.cpu_matmul)
 
     preset = args.heads is not None
     n = args.frames or (960 if args.quick else 3576 if preset else 9600)
@@ -159,6 +163,7 @@ def main() -> None:
     print("command: python " + " ".join(sys.argv))
     print(f"problem: {n} frames x {p}-d, {bank.n_heads} heads, batch {settings.batch_size}, "
           f"views {0 if views is None else views.shape[0]}, device {device}"
+          + (f", CPU products by {matmul.cpu_matmul_backend()}" if device.type == "cpu" else "")
           + (f", heads={args.heads} (target on 2 CPU cores: 3,576 frames, 20 heads in <= 45 s)" if preset else ""))
     print(f"epochs: {epochs} (early stopped: {done['early_stopped']}), steps: {done['global_step']}")
     print(f"total: {total:.1f} s, per epoch: {total / max(1, epochs):.2f} s "

@@ -33,6 +33,7 @@ from collections.abc import Callable
 
 import torch
 
+from mspr_torch import matmul
 from mspr_torch.matching import (
     ScaleDistances,
     ScaleEmbeddings,
@@ -158,6 +159,14 @@ def bench_speed_search(n: int, dim: int, dev: torch.device, repeat: int, t_equal
 
     lines = SequenceMatcher(speeds=list(speeds))
     t_shared = _median_time(shared, dev, max(1, repeat // 2))
+    backend = matmul.cpu_matmul_backend()
+    if dev.type == "cpu":  # the other library's products, in the same run
+        other = "torch" if backend == "numpy" else "numpy"
+        matmul.set_cpu_matmul(other)
+        t_other = _median_time(shared, dev, max(1, repeat // 2))
+        matmul.set_cpu_matmul(backend)
+        print(f"(4) speed search, shared distances: {t_shared:.2f} s with CPU products by {backend}, "
+              f"{t_other:.2f} s by {other} (cpu_matmul)")
     t_hyp = _median_time(hypotheses, dev, max(1, repeat // 2))
     t_line = _median_time(lambda: run_all(scales, lines), dev, max(1, repeat // 2))
     print(f"(4) speed search, E={dim}, 20 heads on {n} x {n}, {len(speeds)} speeds 0.5-2x: "
@@ -186,6 +195,14 @@ def bench_distances(n: int, dim: int, dev: torch.device, repeat: int) -> None:
     pairwise_sq_dist(q, r)
     mm()
     t_d = _median_time(lambda: pairwise_sq_dist(q, r), dev, repeat)
+    if dev.type == "cpu":
+        backend = matmul.cpu_matmul_backend()
+        for other in ("torch", "numpy"):
+            matmul.set_cpu_matmul(other)
+            pairwise_sq_dist(q, r)
+            t_o = _median_time(lambda: pairwise_sq_dist(q, r), dev, repeat)
+            print(f"(2) pairwise_sq_dist with CPU products by {other}: {flops / t_o / 1e9:.1f} GFLOP/s")
+        matmul.set_cpu_matmul(backend)
     t_mm = _median_time(mm, dev, repeat)
     t_old = _median_time(baddbmm, dev, repeat)
     print(f"(2) distances 4 x {n} x {n} x E={dim}: {flops / t_d / 1e9:.1f} GFLOP/s "
@@ -225,15 +242,19 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=None, help="torch.set_num_threads (default: torch's)")
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--skip-memory", action="store_true", help="skip (3)")
+    ap.add_argument("--cpu-matmul", default="auto", choices=matmul.BACKENDS,
+                    help="library of large CPU products (mspr_torch.matmul)")
     args = ap.parse_args()
     if args.threads is not None:
         torch.set_num_threads(args.threads)
+    matmul.set_cpu_matmul(args.cpu_matmul)
     dev = torch.device(args.device)
     n_main, n_mem, mem_heads = (600, 2000, 24) if args.quick else (3576, 10000, 24)
     print("command: python " + " ".join(sys.argv))
     print(f"machine: {platform.processor() or platform.machine()}, cores={os.cpu_count()}, "
           f"torch threads={torch.get_num_threads()}, torch {torch.__version__}, device {dev}"
-          + (f" ({torch.cuda.get_device_name(dev)})" if dev.type == "cuda" else ""))
+          + (f" ({torch.cuda.get_device_name(dev)})" if dev.type == "cuda" else "")
+          + (f", CPU products by {matmul.cpu_matmul_backend()}" if dev.type == "cpu" else ""))
     for dim in args.dim:
         t_fast = bench_recognition(n_main, dim, dev, args.repeat)
         bench_double_loop(120 if not args.quick else 60, n_main, dim, t_fast)

@@ -20,6 +20,7 @@ classifier:
 plots: true           # plots/confusion_matrix.png
 seed: 0
 device: auto          # auto | cpu | cuda | cuda:1 ...
+cpu_matmul: ${oc.env:MSPR_CPU_MATMUL,auto}  # large CPU matrix products: auto (the faster of torch's MKL and NumPy's OpenBLAS, timed once) | torch | numpy
 task_name: categorise
 
 hydra:

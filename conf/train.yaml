@@ -83,6 +83,7 @@ objective: multi_scale
 
 seed: 0
 device: auto          # auto | cpu | cuda | cuda:1 ...
+cpu_matmul: ${oc.env:MSPR_CPU_MATMUL,auto}  # large CPU matrix products: auto (the faster of torch's MKL and NumPy's OpenBLAS, timed once) | torch | numpy
 init_from: null       # checkpoint to start the heads from (fine-tuning)
 refit_pca: false      # with init_from: refit PCA on the new reference (heads need the same P)
 task_name: train

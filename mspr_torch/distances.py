@@ -13,12 +13,15 @@ pair by pair; they differ in where the norms are added, hence in rounding:
   product ``a b^T`` first, the norms added to it elementwise.
 
 Each caller keeps its form, so that results computed with it stay reproducible to
-the last bit. This module depends on torch only: ``heads`` and ``matching`` both use it.
+the last bit (on one machine and BLAS library: :mod:`mspr_torch.matmul`). This module
+depends on torch and that one: ``heads`` and ``matching`` both use it.
 """
 
 from __future__ import annotations
 
 import torch
+
+from mspr_torch import matmul
 
 
 def check_frames(name: str, x: torch.Tensor) -> None:
@@ -95,7 +98,7 @@ def sq_dist_from_augmented(
         (B, Q, R) squared distances (``out`` when given).
     """
     # NT product, as torch.mm(q, r.T): ref_aug stays row-major.
-    dist = torch.bmm(query_aug, ref_aug.transpose(1, 2), out=out)
+    dist = matmul.bmm(query_aug, ref_aug.transpose(1, 2), out=out)
     return dist.clamp_min_(0)
 
 

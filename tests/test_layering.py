@@ -19,7 +19,7 @@ PACKAGE = PROJECT_ROOT / "mspr_torch"
 
 #: Lowest first; a unit is a subpackage or a top-level module of mspr_torch.
 LAYERS: list[set[str]] = [
-    {"", "paths", "files", "match", "distances"},  # foundations ("" is mspr_torch/__init__)
+    {"", "paths", "files", "match", "matmul", "distances"},  # foundations ("" is mspr_torch/__init__)
     {"data"},
     {"features"},
     {"scales"},

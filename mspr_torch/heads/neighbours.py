@@ -30,6 +30,7 @@ from dataclasses import dataclass
 
 import torch
 
+from mspr_torch import matmul
 from mspr_torch.distances import gram_sq_dist
 
 #: Default number of elements of one (H, A, N) block (2**24 floats = 64 MiB in float32).
@@ -233,7 +234,7 @@ def select_impostor_candidates(
         ac = torch.arange(start, min(n, start + chunk), device=dev)  # (A,)
         a = ac.numel()
         # |e_l|^2 - 2 e_i.e_l; |e_i|^2 is added only where a value is needed
-        d = torch.baddbmm(sq[:, None, :], emb[:, ac], emb_t, alpha=-2.0)  # (H, A, N)
+        d = matmul.baddbmm(sq[:, None, :], emb[:, ac], emb_t, alpha=-2.0)  # (H, A, N)
         sq_a = sq[:, ac]  # (H, A)
         tgt = targets[:, ac]  # (H, A, k)
         valid = tgt >= 0
@@ -395,13 +396,17 @@ def select_nearest_impostors(
     # one head's product, copied to the others, gives the same values bit for bit.
     shared = h > 1 and all(torch.equal(emb[0], emb[i]) for i in range(1, h))
     chunk = max(1, max_chunk_elements // max(1, h * db.numel()))
+    # one block reused by every chunk: a fresh one per chunk costs its page faults each time
+    block = emb.new_empty(h * min(chunk, n) * db.numel())
     for start in range(0, n, chunk):
         ac = torch.arange(start, min(n, start + chunk), device=dev)  # (A,)
         sq_a = sq[:, ac]  # (H, A)
+        d = block[: h * ac.numel() * db.numel()].view(h, ac.numel(), db.numel())  # (H, A, D)
         if shared:
-            d = torch.baddbmm(sq[:1, None, db], emb[:1, ac], db_emb_t[:1], alpha=-2.0).expand(h, -1, -1).clone()
+            matmul.baddbmm(sq[:1, None, db], emb[:1, ac], db_emb_t[:1], alpha=-2.0, out=d[:1])
+            d[1:] = d[:1]
         else:
-            d = torch.baddbmm(sq[:, None, db], emb[:, ac], db_emb_t, alpha=-2.0)  # (H, A, D), minus |e_i|^2
+            matmul.baddbmm(sq[:, None, db], emb[:, ac], db_emb_t, alpha=-2.0, out=d)  # minus |e_i|^2
         tgt = targets[:, ac]  # (H, A, k)
         valid = tgt >= 0
         e_t = emb.gather(1, tgt.clamp_min(0).reshape(h, -1, 1).expand(-1, -1, emb.shape[-1]))

@@ -16,6 +16,7 @@ from pathlib import Path
 from omegaconf import DictConfig
 from tqdm import tqdm
 
+from mspr_torch.matmul import set_cpu_matmul
 from mspr_torch.online.localiser import Localiser, StepResult
 from mspr_torch.online.sources import open_source
 
@@ -31,6 +32,7 @@ def localise(cfg: DictConfig) -> Path | None:
     Returns:
         The answers CSV (``cfg.out``), or None when ``cfg.out`` is null.
     """
+    set_cpu_matmul(str(cfg.get("cpu_matmul", "auto")))
     odometry = None
     source = open_source(cfg.source)
     if cfg.get("odometry"):

@@ -36,6 +36,7 @@ from mspr_torch.pipeline.stages import (
     training_views,
 )
 from mspr_torch.files import exclusive_dir_lock, remove_leftover_temp_files
+from mspr_torch.matmul import set_cpu_matmul
 from mspr_torch.report import export_run
 from mspr_torch.training import load_head_checkpoint, train_heads
 
@@ -67,6 +68,7 @@ def _sweep_leftovers(out: Path) -> None:
 
 def _train(cfg: DictConfig, out: Path) -> float:
     device = resolve_device(cfg.device)
+    set_cpu_matmul(str(cfg.get("cpu_matmul", "auto")))
     torch.manual_seed(int(cfg.seed))
     pair: RoutePair = instantiate(cfg.dataset)
     log.info("loaded %s: %d reference, %d query frames", pair.name, len(pair.reference), len(pair.query))
@@ -134,6 +136,7 @@ def evaluate(cfg: DictConfig) -> float:
 
 def _evaluate(cfg: DictConfig, out: Path, ckpt_path: Path, ckpt) -> float:
     device = resolve_device(cfg.device)
+    set_cpu_matmul(str(cfg.get("cpu_matmul", "auto")))
     torch.manual_seed(int(cfg.seed))
     pair: RoutePair = instantiate(cfg.dataset)
     pca = pca_from_state(run_state(ckpt.extra_state, ckpt_path, "pca"))

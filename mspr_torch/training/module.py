@@ -36,6 +36,7 @@ from typing import Any, Sequence
 import lightning as L
 import torch
 
+from mspr_torch import matmul
 from mspr_torch.heads.bank import HeadBank
 from mspr_torch.heads.lmnn import LMNNLoss
 from mspr_torch.heads.mahalanobis import shrink_toward_euclidean
@@ -108,9 +109,12 @@ def knn_accuracy(
     w = 1.0 + 1e-3 * torch.arange(k, 0, -1, device=query_emb.device, dtype=query_emb.dtype) / k
     sq_r = (ref_emb * ref_emb).sum(-1).unsqueeze(1)  # (H, 1, R)
     ref_t = ref_emb.transpose(1, 2)  # (H, E, R)
+    block = query_emb.new_empty(h * min(rows, q) * r)  # reused by every chunk (page faults)
     for s in range(0, q, rows):
+        a = min(rows, q - s)
         # |q|^2 is constant along a row and does not change its ranking: |r|^2 - 2 q.r
-        d = torch.baddbmm(sq_r, query_emb[:, s : s + rows], ref_t, alpha=-2.0)  # (H, A, R)
+        d = matmul.baddbmm(sq_r, query_emb[:, s : s + rows], ref_t, alpha=-2.0,
+                           out=block[: h * a * r].view(h, a, r))  # (H, A, R)
         # k = 1: min is a single pass (topk's running best degrades on rows that fall
         # steadily toward the query's place, as they do along a route)
         nn_idx = d.argmin(dim=2, keepdim=True) if k == 1 else d.topk(k, dim=2, largest=False).indices  # (H, A, k)
