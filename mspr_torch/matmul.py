@@ -37,8 +37,13 @@ import torch
 log = logging.getLogger(__name__)
 
 BACKENDS = ("auto", "torch", "numpy")
-#: Products below this many multiply-adds stay in torch (thread hand-off would dominate).
-MIN_WORK = 1 << 22
+#: Products below this many multiply-adds (about 10 ms of work) stay in torch. Below it,
+#: handing the work to the Python threads, while torch's OpenMP workers still spin after
+#: the previous operation, costs more than OpenBLAS gains: the matcher's chunks of 256
+#: query rows (0.25 G multiply-adds each) took the 20 heads' equal-speed matching from
+#: 0.66 to 0.93 s. The impostor search's and validation's chunks (1.6 G) and whole
+#: distance matrices (3.4 G at 3,576 frames) are above it.
+MIN_WORK = 1 << 30
 _NUMPY_DTYPES = (torch.float32, torch.float64)
 
 _backend = os.environ.get("MSPR_CPU_MATMUL", "auto")

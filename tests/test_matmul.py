@@ -106,7 +106,8 @@ def test_unknown_backend_is_refused_by_name():
         matmul.set_cpu_matmul("mkl")
 
 
-def test_auto_backend_multiplies_like_torch():
+def test_auto_backend_multiplies_like_torch(monkeypatch):
+    monkeypatch.setattr(matmul, "MIN_WORK", 0)
     before = matmul._backend
     matmul.set_cpu_matmul("auto")
     try:
@@ -116,3 +117,15 @@ def test_auto_backend_multiplies_like_torch():
         assert matmul._chosen in ("torch", "numpy")
     finally:
         matmul.set_cpu_matmul(before)
+
+
+def test_small_products_stay_in_torch_bit_for_bit():
+    before = matmul._backend
+    matmul.set_cpu_matmul("numpy")
+    try:
+        a = torch.randn(4, 64, 66)
+        b = torch.randn(4, 66, 300)
+        assert torch.equal(matmul.bmm(a, b), torch.bmm(a, b))  # 5 M multiply-adds < MIN_WORK
+    finally:
+        matmul.set_cpu_matmul(before)
+
