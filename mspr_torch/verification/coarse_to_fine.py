@@ -12,6 +12,7 @@ so no scale's full (Q, R) cost matrix is held.
 
 from __future__ import annotations
 
+import bisect
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -29,6 +30,42 @@ from mspr_torch.matching.single_scale import (
 )
 from mspr_torch.verification.hierarchy import FullHierarchy, HierarchyPolicy, PartialHierarchy
 from mspr_torch.verification.rules import CombinationRule, FusedRule, WindowChunk
+
+
+def _chunks_of_runs(todo: torch.Tensor, width: int, max_gap: int) -> list[torch.Tensor]:
+    """The sorted window indices ``todo`` cut into chunks for the sequence sums.
+
+    A chunk's sums cover every query row from its first window to its last, so a chunk
+    across a gap between its windows sums rows that no window reads. Where the speed
+    changes, the windows verified by the short scales alone interleave with the others
+    along the route, and chunks of ``width`` windows taken in order summed 1.28 rows
+    per window for ``multi_scale`` on the demo route without odometry. Here a chunk ends
+    where the next window is more than ``max_gap`` windows on (a cut costs about a
+    window's length of rows) and before it would span ``width`` windows; contiguous
+    windows give the chunks of ``width`` as before.
+
+    Args:
+        todo: (n,) long sorted window indices.  width: most windows a chunk spans.
+        max_gap: the longest step between neighbouring windows kept inside a chunk
+            (>= 1; contiguous windows step by 1).
+
+    Returns:
+        Consecutive slices of ``todo`` that cover it.
+    """
+    if max_gap < 1 or width < 1:
+        raise ValueError(f"width and max_gap must be >= 1, got {width} and {max_gap}")
+    n = todo.numel()
+    if n == 0:
+        return []
+    idx = todo.tolist()
+    cuts = (torch.nonzero(todo[1:] - todo[:-1] > max_gap).squeeze(1) + 1).tolist() + [n]
+    chunks, i = [], 0
+    for end in cuts:  # one run of windows without a long gap: pieces spanning < width
+        while i < end:
+            j = bisect.bisect_left(idx, idx[i] + width, i, end)
+            chunks.append(todo[i:j])
+            i = j
+    return chunks
 
 
 @dataclass(frozen=True)
@@ -199,8 +236,7 @@ class CoarseToFine(nn.Module):
         ]
         for todo, n_sc, group_sizes in groups:
             sub, sub_alpha = scales[:n_sc], alpha[:n_sc]
-            for c0 in range(0, todo.numel(), per_chunk):
-                win = todo[c0 : c0 + per_chunk]  # (k,) window indices
+            for win in _chunks_of_runs(todo, per_chunk, max_gap=sizes[n_sc - 1]):  # (k,) window indices
                 anc = anchors[win]
                 rows = []  # per available scale (k, P_s) costs
                 for si, (s, a) in enumerate(zip(sub, sub_alpha)):

@@ -444,3 +444,46 @@ def test_scale_limit_verifies_as_the_smaller_hierarchy(mode, partial):
         assert not torch.allclose(absent.cost[20:], two.cost[20:])
     with pytest.raises(ValueError, match="scale_limit must be"):
         ver(emb, scale_limit=limit[:-1])
+
+
+@pytest.mark.parametrize("width,max_gap", [(1, 1), (4, 1), (5, 2), (8, 3), (64, 1)])
+def test_chunks_of_runs_cover_in_order_without_long_gaps(width, max_gap):
+    from mspr_torch.verification.coarse_to_fine import _chunks_of_runs
+
+    g = torch.Generator().manual_seed(3)
+    todo = torch.nonzero(torch.rand(200, generator=g) < 0.4).squeeze(1)  # scattered windows
+    chunks = _chunks_of_runs(todo, width, max_gap)
+    assert torch.equal(torch.cat(chunks), todo)
+    for c in chunks:
+        assert c.numel() >= 1
+        assert int(c[-1] - c[0]) < width  # rows summed for a chunk: fewer than width windows' worth
+        assert bool(((c[1:] - c[:-1]) <= max_gap).all())
+    # greedy: two neighbouring chunks could not have been one
+    for a, b in zip(chunks[:-1], chunks[1:]):
+        assert int(b[0] - a[-1]) > max_gap or int(b[0] - a[0]) >= width
+    # contiguous windows: the chunks of width windows taken in order
+    run = torch.arange(10, 10 + 3 * width + 1)
+    assert [c.tolist() for c in _chunks_of_runs(run, width, max_gap)] == [
+        run[i : i + width].tolist() for i in range(0, run.numel(), width)]
+    assert _chunks_of_runs(todo[:0], width, max_gap) == []
+
+
+def test_interleaved_scale_limits_answer_as_each_hierarchy():
+    """Windows limited to fewer scales in many short runs (a changing speed) get each hierarchy's answers."""
+    query, ref = small_problem(seed=7, n=60)
+    sizes = (3, 6, 12)
+    emb = [ScaleEmbeddings(s, query, ref) for s in sizes]
+    ver = verifier(mode="fused", partial=True)
+    ver.matcher.chunk_rows = 8  # several chunks per run, and runs shorter than a chunk
+    limit = torch.full((query.shape[1],), 3, dtype=torch.long)
+    for a in range(14, 60, 9):
+        limit[a : a + 4] = 2
+    out = ver(emb, scale_limit=limit).match
+    full, two = ver(emb).match, ver(emb[:2]).match
+    lim2 = limit == 2
+    lim2[:14] = False  # before the first full window every frame has the short hierarchy anyway
+    assert torch.equal(out.index[lim2], two.index[lim2])
+    torch.testing.assert_close(out.cost[lim2], two.cost[lim2], rtol=1e-12, atol=1e-12)
+    keep = (limit == 3) & torch.isfinite(full.cost)
+    assert torch.equal(out.index[keep], full.index[keep])
+    torch.testing.assert_close(out.cost[keep], full.cost[keep], rtol=1e-12, atol=1e-12)
