@@ -144,7 +144,7 @@ def _numpy_applies(a: torch.Tensor, b: torch.Tensor, out: torch.Tensor | None) -
 
 def _blas_view(x: torch.Tensor) -> np.ndarray:
     """NumPy view of (B, M, K) whose matrices BLAS reads as they are (row- or column-major)."""
-    s0, s1, s2 = x.stride()
+    _, s1, s2 = x.stride()
     _, m, k = x.shape
     if not ((s2 == 1 and s1 >= max(k, 1)) or (s1 == 1 and s2 >= max(m, 1))):
         x = x.contiguous()
