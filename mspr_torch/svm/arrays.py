@@ -63,7 +63,9 @@ class SVMArray:
         serves about ten of them), so the kernel is evaluated once per distinct support
         vector and kernel width, and each SVM's sum is a product with its (distinct
         vectors, n) dual coefficients: ten times fewer exponentials than one per stored
-        vector.
+        vector. The coefficients are nonzero in a band (an SVM's vectors come from the
+        segments near its own), so the product runs over blocks of consecutive SVMs, each
+        on the contiguous range of vectors it uses (:func:`_coefficient_blocks`).
 
         Args:
             x: (Q, P) features; computed in float64 on ``x``'s device.
@@ -75,28 +77,40 @@ class SVMArray:
         if x.ndim != 2 or x.shape[1] != self.in_dim:
             raise ValueError(f"SVMArray.decision: x must be (Q, {self.in_dim}), got {tuple(x.shape)}")
         dev = x.device
-        groups = [(g, sv.to(dev), (sv * sv).sum(1).to(dev), coef.to(dev)) for g, sv, coef in self._kernel_groups]
+        groups = [(g, sv.to(dev), (sv * sv).sum(1).to(dev), coef.to(dev), blocks)
+                  for g, sv, coef, blocks in self._kernel_groups]
         f = torch.zeros(x.shape[0], self.n_svms, dtype=torch.float64, device=dev)
         for start in range(0, x.shape[0], chunk_rows):
             x_chunk = x[start : start + chunk_rows].to(torch.float64)
             x_sq = (x_chunk * x_chunk).sum(1, keepdim=True)
-            for gamma, sv, sv_sq, coef in groups:
+            f_chunk = f[start : start + chunk_rows]
+            for gamma, sv, sv_sq, coef, blocks in groups:
                 d2 = (x_sq + sv_sq[None] - 2.0 * x_chunk @ sv.T).clamp_min(0)  # (q, U)
-                f[start : start + chunk_rows] += torch.exp(-gamma * d2) @ coef  # (q, n)
+                kernel = torch.exp(-gamma * d2)
+                for j0, j1, lo, hi in blocks:  # (q, hi - lo) @ (hi - lo, j1 - j0)
+                    f_chunk[:, j0:j1] += kernel[:, lo:hi] @ coef[lo:hi, j0:j1]
         return f + self.intercept.to(dev, torch.float64)[None]
 
     @cached_property
-    def _kernel_groups(self) -> list[tuple[float, torch.Tensor, torch.Tensor]]:
-        """Per distinct kernel width: (gamma, (U, P) distinct support vectors, (U, n) dual coefficients)."""
+    def _kernel_groups(self) -> list[tuple[float, torch.Tensor, torch.Tensor, list[tuple[int, int, int, int]]]]:
+        """Per distinct kernel width: (gamma, (U, P) distinct support vectors, (U, n) dual
+        coefficients, blocks), the vectors ordered by the first SVM they serve, and blocks
+        as :func:`_coefficient_blocks` gives them."""
         sv = self.support.to(torch.float64)
         gamma = self.gamma.to(torch.float64)[self.owner]  # (N_sv,)
         groups = []
         for g in torch.unique(gamma).tolist():
             keep = (gamma == g).nonzero().squeeze(1)
             distinct, inverse = torch.unique(sv[keep], dim=0, return_inverse=True)
+            # first SVM of each distinct vector: sorting by it makes each SVM's vectors a near-contiguous run
+            first = torch.full((distinct.shape[0],), self.n_svms, dtype=torch.long)
+            first.scatter_reduce_(0, inverse, self.owner[keep], reduce="amin")
+            order = torch.sort(first, stable=True).indices
+            rank = torch.empty_like(order)
+            rank[order] = torch.arange(order.numel())
             coef = torch.zeros(distinct.shape[0], self.n_svms, dtype=torch.float64)
-            coef.index_put_((inverse, self.owner[keep]), self.dual[keep].to(torch.float64), accumulate=True)
-            groups.append((g, distinct, coef))
+            coef.index_put_((rank[inverse], self.owner[keep]), self.dual[keep].to(torch.float64), accumulate=True)
+            groups.append((g, distinct[order], coef, _coefficient_blocks(coef)))
         return groups
 
     def probability(self, decision: torch.Tensor) -> torch.Tensor:
@@ -132,3 +146,30 @@ class SVMArray:
             c=float(state["c"]), gamma_multiple=float(state["gamma_multiple"]),
             cv_accuracy=float(state["cv_accuracy"]),
         )
+
+
+#: SVMs per block of the decision function's product: with ``negatives: adjacent`` (about ten
+#: segments' vectors per SVM) 16 did about four times fewer multiply-adds than the dense product
+#: of 358 SVMs, at the best time of 8-64 (``docs/svm.md``).
+COEFFICIENT_BLOCK = 16
+
+
+def _coefficient_blocks(coef: torch.Tensor, width: int = COEFFICIENT_BLOCK) -> list[tuple[int, int, int, int]]:
+    """Blocks (j0, j1, lo, hi) of ``width`` consecutive SVMs (columns j0..j1-1) with the
+    smallest row range lo..hi-1 holding every nonzero coefficient of theirs.
+
+    Args:
+        coef: (U, n) dual coefficients.
+
+    Returns:
+        The blocks in column order; an SVM block without a nonzero coefficient is left out
+        (its decision values are its intercepts).
+    """
+    blocks = []
+    used = coef != 0
+    for j0 in range(0, coef.shape[1], width):
+        j1 = min(j0 + width, coef.shape[1])
+        rows = used[:, j0:j1].any(1).nonzero().squeeze(1)
+        if rows.numel():
+            blocks.append((j0, j1, int(rows[0]), int(rows[-1]) + 1))
+    return blocks

@@ -40,12 +40,20 @@ def negative_segments(j: int, n_segments: int, negatives: str, n_adjacent: int) 
     "all": every other segment. "adjacent": the ``n_adjacent`` segments nearest to j
     (by |k - j|, the lower index first on ties; near an end they all lie on one side).
     """
-    others = [k for k in range(n_segments) if k != j]
     if negatives == "all":
-        return others
+        return [k for k in range(n_segments) if k != j]
     if negatives != "adjacent":
         raise ValueError(f"negatives must be 'all' or 'adjacent', got {negatives!r}")
-    return sorted(sorted(others, key=lambda k: (abs(k - j), k))[:n_adjacent])
+    # outward from j, the lower side first at each distance: O(N) instead of a sort of every
+    # segment, which a 3,576-frame route at 10 frames a segment paid 19 x 358 times per array
+    taken, d = [], 1
+    want = min(n_adjacent, n_segments - 1)
+    while len(taken) < want:
+        for k in (j - d, j + d):
+            if 0 <= k < n_segments and len(taken) < want:
+                taken.append(k)
+        d += 1
+    return sorted(taken)
 
 
 def check_trainable(segments: Segments, settings: SVMSettings) -> None:
@@ -91,10 +99,11 @@ def train_array(features: torch.Tensor, segments: Segments, settings: SVMSetting
     labels = segments.labels.numpy()
     gamma_unit = 1.0 / (x.shape[1] * float(x.var()) or 1.0)
     start = time.perf_counter()
+    jobs = _training_sets(labels, segments.n_segments, settings)
     c, g, acc, held = settings.grid[0][0], settings.grid[0][1], float("nan"), None
     if settings.needs_cv or settings.score == "probability":
-        c, g, acc, held = _cross_validate(x, labels, segments.n_segments, gamma_unit, settings)
-    array = _fit_array(x, labels, segments.n_segments, c, g * gamma_unit, settings, np.ones(len(x), bool))
+        c, g, acc, held = _cross_validate(x, labels, jobs, gamma_unit, settings)
+    array = _fit_array(x, jobs, c, g * gamma_unit, settings, np.ones(len(x), bool))
     array = SVMArray(array.support, array.dual, array.owner, array.intercept, array.gamma,
                      c=c, gamma_multiple=g, cv_accuracy=acc)
     if settings.score == "probability":
@@ -118,14 +127,15 @@ def fold_masks(labels: np.ndarray, n_segments: int, folds: int) -> list[np.ndarr
     return masks
 
 
-def _cross_validate(x, labels, n_segments, gamma_unit, settings):
+def _cross_validate(x, labels, jobs, gamma_unit, settings):
     """Best (C, gamma multiple, accuracy) and the chosen point's held-out (decisions, targets)."""
+    n_segments = len(jobs)
     masks = fold_masks(labels, n_segments, settings.cv_folds)
     best = None
     for c, g in settings.grid:
         correct, decisions, targets = 0, [], []
         for held in masks:
-            array = _fit_array(x, labels, n_segments, c, g * gamma_unit, settings, ~held)
+            array = _fit_array(x, jobs, c, g * gamma_unit, settings, ~held)
             f = array.decision(torch.from_numpy(x[held])).numpy()  # (h, n)
             correct += int((f.argmax(1) == labels[held]).sum())
             decisions.append(f)
@@ -137,18 +147,32 @@ def _cross_validate(x, labels, n_segments, gamma_unit, settings):
     return best
 
 
-def _fit_array(x, labels, n_segments, c, gamma, settings, train_mask) -> SVMArray:
-    """Fit every segment's SVM on the frames of ``train_mask``."""
-    jobs = [
-        (j, negative_segments(j, n_segments, settings.negatives, settings.n_adjacent))
-        for j in range(n_segments)
-    ]
+def _training_sets(labels: np.ndarray, n_segments: int, settings: SVMSettings) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Per segment j: (frames, positive), the (R_j,) ascending frame indices of segment j and of
+    its negative segments, and (R_j,) int64 1 where the frame is segment j's.
+
+    Computed once per array: every fold and grid point trains on a subset of the same frames.
+    """
+    sets = []
+    for j in range(n_segments):
+        neg = negative_segments(j, n_segments, settings.negatives, settings.n_adjacent)
+        frames = np.flatnonzero(np.isin(labels, [j, *neg]))
+        sets.append((frames, (labels[frames] == j).astype(np.int64)))
+    return sets
+
+
+def _fit_array(x, jobs, c, gamma, settings, train_mask) -> SVMArray:
+    """Fit every segment's SVM on its training set's frames in ``train_mask``.
+
+    ``jobs``: :func:`_training_sets`, one per segment.
+    """
+    n_segments = len(jobs)
     run = Parallel(n_jobs=settings.n_jobs) if settings.n_jobs != 1 else None
 
     def tasks():
-        for j, neg in jobs:
-            rows = np.flatnonzero(train_mask & np.isin(labels, [j, *neg]))
-            yield x[rows], (labels[rows] == j).astype(np.int64)
+        for frames, positive in jobs:
+            keep = train_mask[frames]
+            yield x[frames[keep]], positive[keep]
 
     if run is not None:
         fits = run(delayed(_fit_one)(xj, yj, c, gamma, settings.cache_size_mb) for xj, yj in tasks())

@@ -82,6 +82,37 @@ def test_decisions_on_cuda_equal_cpu():
     assert torch.allclose(array.decision(query.cuda()).cpu(), array.decision(query), atol=1e-10)
 
 
+def test_banded_blocks_over_many_svms_give_the_plain_sum():
+    """Many SVMs whose vectors come from the frames near their own, as adjacent negatives
+    give, in blocks of consecutive SVMs: against the formula summed vector by vector. SVM 0
+    also holds one far frame (its block's vector range spans the route), SVM 20 none."""
+    g = torch.Generator().manual_seed(5)
+    n_frames, n_svms = 400, 45
+    frames = torch.randn(n_frames, 6, dtype=torch.float64, generator=g)
+    rows, owner = [], []
+    for j in range(n_svms):
+        if j == 20:
+            continue
+        centre = j * n_frames // n_svms
+        near = torch.randint(max(0, centre - 40), min(n_frames, centre + 40), (12,), generator=g)
+        rows.append(near)
+        owner.append(torch.full((12,), j))
+    rows.append(torch.tensor([n_frames - 1]))
+    owner.append(torch.tensor([0]))
+    rows, owner = torch.cat(rows), torch.cat(owner)
+    order = torch.sort(owner, stable=True).indices  # stored SVM by SVM
+    rows, owner = rows[order], owner[order]
+    gamma = torch.where(torch.arange(n_svms) % 7 == 3, 0.3, 0.05).to(torch.float64)
+    array = SVMArray(frames[rows], torch.randn(rows.numel(), dtype=torch.float64, generator=g), owner,
+                     torch.randn(n_svms, dtype=torch.float64, generator=g), gamma)
+    x = torch.randn(17, 6, dtype=torch.float64, generator=g)
+    want = array.intercept[None].repeat(17, 1)
+    for i in range(rows.numel()):
+        j = int(owner[i])
+        want[:, j] += array.dual[i] * torch.exp(-gamma[j] * ((x - array.support[i]) ** 2).sum(1))
+    torch.testing.assert_close(array.decision(x, chunk_rows=7), want, rtol=1e-12, atol=1e-12)
+
+
 def test_shared_support_vectors_and_mixed_widths_give_the_plain_sum():
     """decision() evaluates each distinct (support vector, width) once; against the
     formula summed vector by vector, with vectors shared across SVMs and widths that differ."""

@@ -12,18 +12,15 @@ from mspr_torch.svm import SVMSettings, check_trainable, cut_segments, fold_mask
 
 
 def test_adjacent_negatives_are_the_n_nearest_segments():
-    for n_seg in (3, 12):
-        for j in range(n_seg):
-            got = negative_segments(j, n_seg, "adjacent", 4)
-            # plain loop: grow outward from j, lower side first, until 4 are taken
-            want, d = [], 1
-            while len(want) < min(4, n_seg - 1):
-                for k in (j - d, j + d):
-                    if 0 <= k < n_seg and len(want) < 4:
-                        want.append(k)
-                d += 1
-            assert got == sorted(want), (n_seg, j)
-            assert negative_segments(j, n_seg, "all", 4) == [k for k in range(n_seg) if k != j]
+    for n_seg in (2, 3, 12, 31):
+        for n_adjacent in (1, 4, 9, 40):
+            for j in range(n_seg):
+                got = negative_segments(j, n_seg, "adjacent", n_adjacent)
+                # the definition: every other segment ranked by (|k - j|, k), the first N taken
+                others = [k for k in range(n_seg) if k != j]
+                want = sorted(sorted(others, key=lambda k: (abs(k - j), k))[:n_adjacent])
+                assert got == want, (n_seg, n_adjacent, j)
+                assert negative_segments(j, n_seg, "all", n_adjacent) == others
 
 
 def test_folds_hold_out_one_consecutive_block_of_every_segment():
