@@ -12,7 +12,9 @@
 (3) time and peak memory of the chunked recognition on a large route.
 (4) speed search: the same 20 heads under 9 speed hypotheses (0.5-2x,
     the query resampled per hypothesis, every scale alike, as the pipeline does), and
-    under the matcher's straight-line search over 9 slopes, beside equal speed.
+    under the matcher's straight-line search over 9 slopes, beside equal speed. The
+    default (shared distances) is timed ``--repeat`` rounds, each round timing equal speed
+    and the speed search under both libraries' CPU products back to back.
 
 Times are medians over ``--repeat`` runs; compare ratios within one run (shared
 machines are noisy).
@@ -134,7 +136,7 @@ def bench_recognition(n: int, dim: int, dev: torch.device, repeat: int) -> None:
     return t_fast
 
 
-def bench_speed_search(n: int, dim: int, dev: torch.device, repeat: int, t_equal: float) -> None:
+def bench_speed_search(n: int, dim: int, dev: torch.device, repeat: int) -> None:
     scales = bank(n, 20, dim, dev)
     speeds = SpeedSearch(count=9).speeds  # the 9 hypotheses of the speed target
     steps = {v: query_steps(n, v).frames.to(dev) for v in speeds if v != 1.0}
@@ -158,23 +160,36 @@ def bench_speed_search(n: int, dim: int, dev: torch.device, repeat: int, t_equal
                     matcher(ScaleDistances(sc.size, dist, at))
 
     lines = SequenceMatcher(speeds=list(speeds))
-    t_shared = _median_time(shared, dev, max(1, repeat // 2))
+    # Equal speed and the speed search under each library's products, interleaved round by
+    # round: this machine's speed drifts by tens of per cent within minutes, so timings
+    # taken minutes apart do not compare (the ratio of each round is printed too).
     backend = matmul.cpu_matmul_backend()
-    if dev.type == "cpu":  # the other library's products, in the same run
-        other = "torch" if backend == "numpy" else "numpy"
-        matmul.set_cpu_matmul(other)
-        t_other = _median_time(shared, dev, max(1, repeat // 2))
+    libraries = [backend]
+    if dev.type == "cpu":
+        libraries.append("torch" if backend == "numpy" else "numpy")
+    rounds = {"equal": [], **{lib: [] for lib in libraries}}
+    for _ in range(max(1, repeat)):
+        rounds["equal"].append(_median_time(lambda: run_all(scales, SequenceMatcher()), dev, 1))
+        for lib in libraries:
+            matmul.set_cpu_matmul(lib)
+            rounds[lib].append(_median_time(shared, dev, 1))
         matmul.set_cpu_matmul(backend)
-        print(f"(4) speed search, shared distances: {t_shared:.2f} s with CPU products by {backend}, "
-              f"{t_other:.2f} s by {other} (cpu_matmul)")
+    t_equal = statistics.median(rounds["equal"])
+    t_shared = statistics.median(rounds[backend])
+    ratios = [a / b for a, b in zip(rounds[backend], rounds["equal"])]
+    print(f"(4) speed search, shared distances, {len(rounds['equal'])} interleaved rounds: "
+          + ", ".join(f"{lib} products {' / '.join(f'{t:.2f}' for t in rounds[lib])} s"
+                      for lib in libraries)
+          + f"; equal speed {' / '.join(f'{t:.2f}' for t in rounds['equal'])} s; "
+          f"{backend} against equal speed {' / '.join(f'{r:.1f}x' for r in ratios)} (cpu_matmul)")
     t_hyp = _median_time(hypotheses, dev, max(1, repeat // 2))
     t_line = _median_time(lambda: run_all(scales, lines), dev, max(1, repeat // 2))
     print(f"(4) speed search, E={dim}, 20 heads on {n} x {n}, {len(speeds)} speeds 0.5-2x: "
-          f"{t_shared:.2f} s with one distance matrix per head shared by the hypotheses (the "
-          f"pipeline's default; {t_shared / t_equal:.1f}x equal speed), {t_hyp:.2f} s with "
+          f"{t_shared:.2f} s (median) with one distance matrix per head shared by the hypotheses (the "
+          f"pipeline's default; {t_shared / t_equal:.1f}x equal speed's {t_equal:.2f} s), {t_hyp:.2f} s with "
           f"distances per hypothesis ({t_hyp / t_equal:.1f}x; the pipeline above "
           f"speed_search.shared_distances_gb), {t_line:.2f} s with straight-line search "
-          f"(matching.speeds); equal speed {t_equal:.2f} s")
+          f"(matching.speeds)")
 
 
 def bench_distances(n: int, dim: int, dev: torch.device, repeat: int) -> None:
@@ -258,7 +273,7 @@ def main() -> None:
     for dim in args.dim:
         t_fast = bench_recognition(n_main, dim, dev, args.repeat)
         bench_double_loop(120 if not args.quick else 60, n_main, dim, t_fast)
-        bench_speed_search(n_main, dim, dev, args.repeat, t_fast)
+        bench_speed_search(n_main, dim, dev, args.repeat)
     for dim in args.dim:
         bench_distances(n_main, dim, dev, args.repeat)
     if not args.skip_memory:
