@@ -14,3 +14,4 @@ tolerance_m: 3.0              # ground-truth radius: +-3 reference frames
 odometry_scale_error: 0.03    # the query's odometer reads 3 % long (drift); resampling uses odometry, ground truth positions
 name: synthetic
 train_conditions: []          # dusk strengths of more reference-path traverses to train the heads on, e.g. [0.5]
+cache_dir: ${oc.select:paths.cache_dir,null}  # rendered routes kept beside the feature cache (null: render every run)

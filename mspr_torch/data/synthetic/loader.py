@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Sequence
+from pathlib import Path
 
 import numpy as np
 
@@ -21,6 +22,7 @@ from mspr_torch.data.ground_truth import metre_tolerance_mask
 from mspr_torch.data.route import Route, RoutePair
 from mspr_torch.data.synthetic.camera import Camera
 from mspr_torch.data.synthetic.conditions import day, dusk
+from mspr_torch.data.synthetic.store import entry_path, load_pair, route_key, save_pair
 from mspr_torch.data.synthetic.world import World, smooth_unit
 
 log = logging.getLogger(__name__)
@@ -43,10 +45,13 @@ def load_synthetic(
     name: str = "synthetic",
     train_conditions: Sequence[float] = (),
     odometry_scale_error: float = 0.03,
+    cache_dir: str | Path | None = None,
 ) -> RoutePair:
     """Generate the demo route pair: a procedural street, day reference and dusk query.
 
-    Deterministic: the same arguments give identical arrays.
+    Deterministic: the same arguments give identical arrays. With ``cache_dir`` the pair
+    rendered once is kept there and read back by later calls with the same arguments
+    (:mod:`mspr_torch.data.synthetic.store`: the key covers the renderer's source too).
 
     Args:
         n_frames: R, reference frames (one every ``frame_spacing_m``; the route is
@@ -70,6 +75,8 @@ def load_synthetic(
         odometry_scale_error: relative scale error of the query's odometer (0.03: it
             reads 3 % long), on top of the per-step noise of both traverses' odometry;
             distance resampling uses the odometry, the ground truth the positions.
+        cache_dir: folder of rendered routes (e.g. the feature cache's), or None to render
+            every time.
 
     Returns:
         RoutePair whose routes hold (N, H, W, 3) uint8 frames, positions_m (N, 2),
@@ -82,6 +89,37 @@ def load_synthetic(
         n_frames, image_size, frame_spacing_m, query_speed_range, query_lateral_m,
         aliasing, appearance_change, tolerance_m,
     )
+    arguments = {
+        "n_frames": int(n_frames), "seed": int(seed), "image_size": [height, width],
+        "frame_spacing_m": float(frame_spacing_m), "query_speed_range": [float(v) for v in query_speed_range],
+        "query_lateral_m": float(query_lateral_m), "aliasing": float(aliasing),
+        "appearance_change": float(appearance_change), "tolerance_m": float(tolerance_m), "name": str(name),
+        "train_conditions": [float(v) for v in train_conditions],
+        "odometry_scale_error": float(odometry_scale_error),
+    }
+    if cache_dir is None:
+        return _render_pair(**arguments)
+    key = route_key(arguments)
+    path = entry_path(cache_dir, str(name), key)
+    pair = load_pair(path, key)
+    if pair is not None:
+        log.info("synthetic route %r: %d reference, %d query frames, rendered earlier (%s)",
+                 name, len(pair.reference), len(pair.query), path)
+        return pair
+    pair = _render_pair(**arguments)
+    save_pair(path, pair, key)
+    log.info("synthetic route %r kept in %s", name, path)
+    return pair
+
+
+def _render_pair(
+    *, n_frames: int, seed: int, image_size: list[int], frame_spacing_m: float,
+    query_speed_range: list[float], query_lateral_m: float, aliasing: float,
+    appearance_change: float, tolerance_m: float, name: str, train_conditions: list[float],
+    odometry_scale_error: float,
+) -> RoutePair:
+    """Render the pair of :func:`load_synthetic` (arguments checked there)."""
+    height, width = image_size
     speed_lo, speed_hi = (float(v) for v in query_speed_range)
     rng = np.random.default_rng(seed)
     route_m = (n_frames - 1) * frame_spacing_m
