@@ -42,5 +42,7 @@ shrinkage: [0.0, 0.25, 0.5, 0.75, 1.0]   # per head, chosen on validation; 0 is 
 patience: 2            # epochs without a val/knn_acc gain of at least min_delta before stopping:
 min_delta: 0.002       # 11 -> 7 epochs on the demo route, the heads table within 0.006 (README)
 shrinkage_by: head     # head | scale (offsets of a scale share one) | all
+shrinkage_rule: best   # best | one_se (the smallest alpha within one standard error of the best)
+single_frame_rule: one_se   # the same choice for single-frame matching on a head (nearest_neighbour_learned)
 anchor_views: all      # all | other (only the views' frames are anchors)
 use_training_traverses: true    # dataset.train_traverses: more traverses of the route, as views

@@ -59,6 +59,9 @@ class HeadBank(nn.Module):
             start += s.offsets
         init = identity_init(out_dim, in_dim).expand(len(self.keys), -1, -1).clone()
         self.L = nn.Parameter(init)  # (H, E, P)
+        # (H, E, P) the heads as single-frame matching uses them, when validation chose them
+        # apart (see set_single_frame_heads); not in the state dict: a checkpoint keeps the choice
+        self.register_buffer("single_frame_L", None, persistent=False)
 
     @property
     def n_heads(self) -> int:
@@ -105,6 +108,23 @@ class HeadBank(nn.Module):
         """Args: x: (N, P).  Returns: (N, E) embeddings of head ``key``."""
         self._check_x(x)
         return x @ self.L[self.index(key)].to(x.dtype).T
+
+    def embed_head_single_frame(self, x: torch.Tensor, key: str) -> torch.Tensor:
+        """Like :meth:`embed_head`, with the head single-frame matching uses: validation may
+        shrink it further toward Euclidean than the sequence heads (``heads.single_frame_rule``).
+
+        Args: x: (N, P).  Returns: (N, E).
+        """
+        if self.single_frame_L is None:
+            return self.embed_head(x, key)
+        self._check_x(x)
+        return x @ self.single_frame_L[self.index(key)].to(x.dtype).T
+
+    def set_single_frame_heads(self, L: torch.Tensor) -> None:
+        """Keep (H, E, P) ``L`` as the heads of single-frame matching (None: the heads themselves)."""
+        if L is not None and tuple(L.shape) != tuple(self.L.shape):
+            raise ValueError(f"single-frame heads must be {tuple(self.L.shape)}, got {tuple(L.shape)}")
+        self.single_frame_L = None if L is None else L.detach().to(self.L.device, self.L.dtype).clone()
 
     def load_heads(self, state: "HeadBank | Mapping[str, torch.Tensor]") -> None:
         """Copy L from another bank or state dict with the same keys and shapes (fine-tuning)."""

@@ -13,7 +13,8 @@ class NearestNeighbour(Method):
 
     Args:
         head: None for the PCA features, "finest" for the first head of the smallest
-            scale, or a head key such as "s6_o1".
+            scale, or a head key such as "s6_o1"; as single-frame matching uses it
+            (:meth:`~mspr_torch.heads.HeadBank.embed_head_single_frame`).
         k: length of the ranked shortlist (recall@K).
     """
 
@@ -29,5 +30,6 @@ class NearestNeighbour(Method):
         key = bank.keys[0] if self.head == "finest" else self.head
         if key not in bank.keys:
             raise ValueError(f"head {self.head!r} is not in the bank; heads are {list(bank.keys)}")
-        match = nearest_neighbour(bank.embed_head(inputs.query, key), bank.embed_head(inputs.reference, key), k=self.k)
+        match = nearest_neighbour(bank.embed_head_single_frame(inputs.query, key),
+                                  bank.embed_head_single_frame(inputs.reference, key), k=self.k)
         return MethodOutput((MethodResult(name, match.cpu(), {"head": key}),))

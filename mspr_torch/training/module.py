@@ -49,6 +49,8 @@ log = logging.getLogger(__name__)
 
 #: Version of the ``mspr_heads`` block written into checkpoints.
 CHECKPOINT_FORMAT = 1
+#: How validation picks each head's shrinkage from the grid (``heads.shrinkage_rule``).
+SHRINKAGE_RULES = ("best", "one_se")
 
 
 def split_reference(n_frames: int, val_every: int = 5) -> tuple[torch.Tensor, torch.Tensor]:
@@ -159,6 +161,8 @@ class HeadTrainer(L.LightningModule):
         shrinkage: Sequence[float] | None = None,
         shrinkage_by: str = "head",
         anchor_views: str = "all",
+        shrinkage_rule: str = "best",
+        single_frame_rule: str = "one_se",
     ) -> None:
         super().__init__()
         self.save_hyperparameters(
@@ -199,6 +203,11 @@ class HeadTrainer(L.LightningModule):
         if anchor_views not in ("all", "other"):
             raise ValueError(f"anchor_views must be 'all' or 'other', got {anchor_views!r}")
         self.shrinkage_by = shrinkage_by
+        for name, rule in (("shrinkage_rule", shrinkage_rule), ("single_frame_rule", single_frame_rule)):
+            if rule not in SHRINKAGE_RULES:
+                raise ValueError(f"{name} must be one of {SHRINKAGE_RULES}, got {rule!r}")
+        self.shrinkage_rule = shrinkage_rule
+        self.single_frame_rule = single_frame_rule
         train_idx, val_idx = split_reference(r, val_every)
         labels = torch.stack([t.labels for t in tilings])  # (H, R)
         all_x = features.unsqueeze(0) if views is None else torch.cat([features.unsqueeze(0), views.to(features)])
@@ -230,6 +239,9 @@ class HeadTrainer(L.LightningModule):
         # Per-head shrinkage toward the Euclidean metric chosen on the held-out queries
         # (checkpointed: the heads of a checkpoint are the shrunk ones, see load_head_checkpoint).
         self.register_buffer("shrink_alpha", torch.ones(bank.n_heads))
+        # The shrinkage single-frame matching uses (``single_frame_rule``): one frame has no
+        # window to average its errors over, so it takes the metric nearer Euclidean.
+        self.register_buffer("single_frame_alpha", torch.ones(bank.n_heads))
         self.n_views = n_views
         self.register_buffer("targets", torch.empty(0, dtype=torch.long), persistent=False)
         self.register_buffer("candidates", torch.empty(0, dtype=torch.long), persistent=False)
@@ -325,8 +337,9 @@ class HeadTrainer(L.LightningModule):
 
         Args:
             choose_shrinkage: also try every shrinkage of the grid toward the Euclidean
-                metric, keep each head's best in ``shrink_alpha`` (ties: the smaller
-                shrinkage, i.e. the metric nearer Euclidean) and return its accuracy.
+                metric, keep each head's choice in ``shrink_alpha`` and return its accuracy:
+                the best (ties: the smaller shrinkage, i.e. the metric nearer Euclidean), or
+                with ``shrinkage_rule="one_se"`` the smallest within one standard error of it.
                 False: the accuracy of the metrics as trained (alpha 1).
         """
         with torch.no_grad():
@@ -335,28 +348,27 @@ class HeadTrainer(L.LightningModule):
                 self._train_emb_cache = (self.global_step, train_emb)  # reused by the next search
             db = self.database
             db_labels = self.train_labels if db is None else self.train_labels[:, db]
-            grid = self.shrinkage_grid if choose_shrinkage else (1.0,)
-            best = best_alpha = None
-            for alpha in grid:
+            if not choose_shrinkage:
+                return self._accuracy_at(1.0, train_emb, db, db_labels)
+            g = self.shrinkage_groups
+            group_size = torch.bincount(g)
+            accs, choices = [], []
+            for alpha in self.shrinkage_grid:
                 acc = self._accuracy_at(alpha, train_emb, db, db_labels)
-                if choose_shrinkage:  # heads chosen together compare their mean accuracy
-                    g = self.shrinkage_groups
-                    group_acc = torch.zeros(int(g.max()) + 1, dtype=acc.dtype, device=acc.device)
-                    group_acc.index_add_(0, g, acc)
-                    group_acc /= torch.bincount(g).to(acc)
-                    acc_choice = group_acc[g]
-                else:
-                    acc_choice = acc
-                if best is None:
-                    best, best_choice, best_alpha = acc, acc_choice, torch.full_like(acc, alpha)
-                else:
-                    better = acc_choice > best_choice  # grid ascending: ties keep the smaller shrinkage
-                    best = torch.where(better, acc, best)
-                    best_choice = torch.where(better, acc_choice, best_choice)
-                    best_alpha = torch.where(better, torch.full_like(acc, alpha), best_alpha)
-            if choose_shrinkage:
-                self.shrink_alpha.copy_(best_alpha.to(self.shrink_alpha))
-            return best
+                # heads chosen together compare their mean accuracy
+                group_acc = torch.zeros(int(g.max()) + 1, dtype=acc.dtype, device=acc.device)
+                group_acc.index_add_(0, g, acc)
+                group_acc /= group_size.to(acc)
+                accs.append(acc)
+                choices.append(group_acc[g])
+            acc, choice = torch.stack(accs), torch.stack(choices)  # (A, H), grid ascending
+            n_queries = self.val_labels.shape[1] * group_size[g]  # (H,) held-out queries of each choice
+            alphas = torch.tensor(self.shrinkage_grid, dtype=self.shrink_alpha.dtype, device=acc.device)
+            pick = _pick_shrinkage(choice, n_queries, self.shrinkage_rule)
+            self.shrink_alpha.copy_(alphas[pick].to(self.shrink_alpha))
+            self.single_frame_alpha.copy_(alphas[_pick_shrinkage(choice, n_queries, self.single_frame_rule)]
+                                          .to(self.single_frame_alpha))
+            return acc.gather(0, pick[None]).squeeze(0)
 
     def _accuracy_at(self, alpha: float, train_emb: torch.Tensor, db: torch.Tensor | None,
                      db_labels: torch.Tensor) -> torch.Tensor:
@@ -444,6 +456,9 @@ class HeadTrainer(L.LightningModule):
         meta = checkpoint.get("mspr_heads")
         if meta is None:
             raise ValueError("checkpoint has no 'mspr_heads' block: not written by HeadTrainer")
+        state = checkpoint.get("state_dict")
+        if isinstance(state, dict) and "shrink_alpha" in state and "single_frame_alpha" not in state:
+            state["single_frame_alpha"] = state["shrink_alpha"].clone()  # written before single-frame shrinkage
         if meta["in_dim"] != self.bank.in_dim:
             raise ValueError(
                 f"checkpoint heads take {meta['in_dim']}-d features, the current features are "
@@ -467,3 +482,21 @@ class HeadTrainer(L.LightningModule):
 
 def _loss_hparams(loss: torch.nn.Module) -> dict[str, Any]:
     return {k: v for k, v in vars(loss).items() if not k.startswith("_") and k != "training" and isinstance(v, (int, float, str, bool))}
+
+
+def _pick_shrinkage(choice: torch.Tensor, n_queries: torch.Tensor, rule: str) -> torch.Tensor:
+    """(H,) long index into the shrinkage grid of each head's alpha.
+
+    Args:
+        choice: (A, H) held-out accuracy of each alpha of the ascending grid, per head (a
+            group's mean for heads chosen together).
+        n_queries: (H,) held-out queries behind each head's accuracy.
+        rule: "best": the best accuracy, the smallest alpha on ties; "one_se": the smallest
+            alpha within one binomial standard error sqrt(p (1 - p) / n) of the best. The
+            validation views only stand in for the query's condition: of the metrics they
+            cannot tell apart, it takes the one nearest Euclidean.
+    """
+    top = choice.max(0).values  # (H,)
+    if rule == "one_se":
+        top = top - torch.sqrt(top * (1 - top) / n_queries.to(top))
+    return (choice >= top).to(torch.uint8).argmax(0)  # the first (smallest) alpha that qualifies

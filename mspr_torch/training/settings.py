@@ -56,6 +56,11 @@ class HeadTraining:
             best alpha (ties: the smallest). None: the heads as trained (alpha 1).
         shrinkage_by: which heads share one alpha: ``"head"``, ``"scale"`` (the offsets of
             a scale, on their mean accuracy) or ``"all"``.
+        shrinkage_rule: ``"best"`` (the alpha of the best held-out accuracy) or ``"one_se"``
+            (the smallest alpha within one binomial standard error of the best: the metric
+            nearest Euclidean that validation cannot tell from the best).
+        single_frame_rule: the same choice for single-frame matching on a learned head
+            (``nearest_neighbour_learned``); ``"one_se"`` by default.
         anchor_views: with views, the anchor frames: ``"all"`` (the reference's and the
             views') or ``"other"`` (the views' only: the loss is then the query's task).
         use_training_traverses: train on the pair's training traverses
@@ -75,6 +80,8 @@ class HeadTraining:
     augment: ConditionAugment | None = None
     shrinkage: tuple[float, ...] | None = None
     shrinkage_by: str = "head"
+    shrinkage_rule: str = "best"
+    single_frame_rule: str = "one_se"
     anchor_views: str = "all"
     use_training_traverses: bool = True
 
@@ -85,6 +92,9 @@ class HeadTraining:
                 raise ValueError(f"shrinkage must be a non-empty list of values in [0, 1], got {list(self.shrinkage)}")
         if self.shrinkage_by not in ("head", "scale", "all"):
             raise ValueError(f"shrinkage_by must be 'head', 'scale' or 'all', got {self.shrinkage_by!r}")
+        for name in ("shrinkage_rule", "single_frame_rule"):
+            if getattr(self, name) not in ("best", "one_se"):
+                raise ValueError(f"{name} must be 'best' or 'one_se', got {getattr(self, name)!r}")
         if self.anchor_views not in ("all", "other"):
             raise ValueError(f"anchor_views must be 'all' or 'other', got {self.anchor_views!r}")
         if self.augment is not None and not isinstance(self.augment, ConditionAugment):
@@ -124,6 +134,8 @@ class HeadTraining:
             "augment": None if self.augment is None else self.augment.config(),
             "shrinkage": None if self.shrinkage is None else list(self.shrinkage),
             "shrinkage_by": self.shrinkage_by,
+            "shrinkage_rule": self.shrinkage_rule,
+            "single_frame_rule": self.single_frame_rule,
             "anchor_views": self.anchor_views,
             "use_training_traverses": self.use_training_traverses,
         }

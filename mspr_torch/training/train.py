@@ -119,6 +119,9 @@ def load_head_checkpoint(
     bank = HeadBank(scales, in_dim=meta["in_dim"], out_dim=meta["out_dim"])
     L = ckpt["state_dict"]["bank.L"]
     alpha = ckpt["state_dict"].get("shrink_alpha")
+    single = ckpt["state_dict"].get("single_frame_alpha", alpha)  # None: a checkpoint from before it
+    if single is not None and bool((single != 1).any()):
+        bank.set_single_frame_heads(shrink_toward_euclidean(L, single))
     if alpha is not None and bool((alpha != 1).any()):
         L = shrink_toward_euclidean(L, alpha)  # the heads as validation chose them
     bank.load_heads({"L": L})
@@ -347,6 +350,7 @@ def train_heads(
         extra_state=extra_state, fingerprint=fingerprint,
         views=views if settings.learn else None, shrinkage=settings.shrinkage,
         shrinkage_by=settings.shrinkage_by, anchor_views=settings.anchor_views,
+        shrinkage_rule=settings.shrinkage_rule, single_frame_rule=settings.single_frame_rule,
     )
     if not settings.learn:
         return _write_untrained(module, ckpt_dir, done_path, fingerprint, ref_features.device)

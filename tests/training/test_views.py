@@ -75,6 +75,49 @@ def test_views_layout_targets_impostors_and_validation():
     assert torch.equal(module.shrink_alpha, torch.zeros(3))
 
 
+@pytest.mark.parametrize("shrinkage_by", ["head", "scale"])
+def test_shrinkage_rules_pick_the_best_or_the_smallest_within_one_standard_error(monkeypatch, shrinkage_by):
+    x = walk()
+    tilings = build_tilings([Scale(6, 2), Scale(12, 1)], n_frames=x.shape[0])
+    grid = [0.0, 0.25, 0.5, 1.0]
+    # held-out accuracy per alpha (rows) and head (columns), as _accuracy_at would give it
+    table = torch.tensor([[0.50, 0.60, 0.700],
+                          [0.56, 0.60, 0.710],
+                          [0.58, 0.55, 0.700],
+                          [0.60, 0.61, 0.702]])
+    picked = {}
+    for rule in ("best", "one_se"):
+        module = HeadTrainer(HeadBank([Scale(6, 2), Scale(12, 1)], x.shape[1]), LMNNLoss(search="nearest"),
+                             x, tilings, views=views_of(x), shrinkage=grid, shrinkage_by=shrinkage_by,
+                             shrinkage_rule=rule)
+        monkeypatch.setattr(module, "_accuracy_at", lambda alpha, *a: table[grid.index(alpha)])
+        acc = module.heldout_accuracy(choose_shrinkage=True)
+        picked[rule] = module.shrink_alpha.tolist()
+        assert module.single_frame_rule == "one_se"  # the default, whatever the sequences' rule
+        picked["single_frame"] = module.single_frame_alpha.tolist()
+        # the accuracy returned is each head's own at its chosen alpha
+        assert torch.equal(acc, table[[grid.index(a) for a in picked[rule]], torch.arange(3)])
+    n = module.val_labels.shape[1]  # held-out queries per head
+    if shrinkage_by == "head":
+        assert picked["best"] == [1.0, 1.0, 0.25]  # each head's best
+        se = [(b * (1 - b) / n) ** 0.5 for b in (0.60, 0.61, 0.71)]
+        # the plain rule: the first alpha of the grid whose accuracy reaches best - se
+        want = [next(a for i, a in enumerate(grid) if table[i, h] >= best - s)
+                for h, (best, s) in enumerate(zip((0.60, 0.61, 0.71), se))]
+        assert picked["one_se"] == want and want[1] == 0.0 and want[2] == 0.0
+    else:  # the two offsets of scale 6 share one alpha on their mean accuracy
+        assert picked["best"][0] == picked["best"][1] == 1.0 and picked["best"][2] == 0.25
+        mean = (table[:, 0] + table[:, 1]) / 2
+        best = float(mean.max())
+        s = (best * (1 - best) / (2 * n)) ** 0.5
+        want = next(a for i, a in enumerate(grid) if mean[i] >= best - s)
+        assert picked["one_se"][:2] == [want, want]
+    assert picked["single_frame"] == picked["one_se"]
+    with pytest.raises(ValueError, match="shrinkage_rule"):
+        HeadTrainer(HeadBank([Scale(6, 2), Scale(12, 1)], x.shape[1]), LMNNLoss(), x, tilings,
+                    shrinkage=grid, shrinkage_rule="median")
+
+
 def test_views_need_the_nearest_search_and_the_reference_shape():
     x = walk()
     tilings = build_tilings([Scale(6, 1)], n_frames=x.shape[0])
@@ -99,6 +142,21 @@ def test_training_with_views_learns_the_condition_change_and_checkpoints_the_shr
     ckpt = load_head_checkpoint(json.loads((tmp_path / "heads_done.json").read_text())["best"])
     assert ckpt.shrinkage is not None and ckpt.shrinkage.shape == (4,)
     assert torch.allclose(bank.L, ckpt.bank.L)  # the returned heads are the shrunk ones
+    # single-frame matching's heads: the raw heads shrunk by their own (one-SE) choice
+    state = torch.load(json.loads((tmp_path / "heads_done.json").read_text())["best"], weights_only=True)["state_dict"]
+    single = state["single_frame_alpha"]
+    assert (single <= state["shrink_alpha"]).all()  # never less shrunk than the sequence heads
+    assert bool((single != 1).any())  # measured here: [1, 1, 1, 0.5] against [1, 1, 1, 1]
+    assert torch.allclose(bank.single_frame_L, shrink_toward_euclidean(state["bank.L"], single))
+    assert torch.allclose(bank.embed_head_single_frame(x, bank.keys[3]), x @ bank.single_frame_L[3].T)
+    # a checkpoint written before single-frame shrinkage: single frames use the sequence heads
+    del state["single_frame_alpha"]
+    old = torch.load(json.loads((tmp_path / "heads_done.json").read_text())["best"], weights_only=True)
+    old["state_dict"] = state
+    torch.save(old, tmp_path / "before.ckpt")
+    before = load_head_checkpoint(tmp_path / "before.ckpt").bank
+    assert before.single_frame_L is None and torch.equal(before.embed_head_single_frame(x, "s6_o1"),
+                                                          before.embed_head(x, "s6_o1"))
 
     def cross_condition_accuracy(b):
         with torch.no_grad():
