@@ -113,6 +113,8 @@ def test_shrinkage_rules_pick_the_best_or_the_smallest_within_one_standard_error
         want = next(a for i, a in enumerate(grid) if mean[i] >= best - s)
         assert picked["one_se"][:2] == [want, want]
     assert picked["single_frame"] == picked["one_se"]
+    with pytest.raises(ValueError, match="single_frame_rule"):
+        HeadTraining(single_frame_rule="median")
     with pytest.raises(ValueError, match="shrinkage_rule"):
         HeadTrainer(HeadBank([Scale(6, 2), Scale(12, 1)], x.shape[1]), LMNNLoss(), x, tilings,
                     shrinkage=grid, shrinkage_rule="median")
