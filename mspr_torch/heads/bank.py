@@ -120,7 +120,7 @@ class HeadBank(nn.Module):
         self._check_x(x)
         return x @ self.single_frame_L[self.index(key)].to(x.dtype).T
 
-    def set_single_frame_heads(self, L: torch.Tensor) -> None:
+    def set_single_frame_heads(self, L: torch.Tensor | None) -> None:
         """Keep (H, E, P) ``L`` as the heads of single-frame matching (None: the heads themselves)."""
         if L is not None and tuple(L.shape) != tuple(self.L.shape):
             raise ValueError(f"single-frame heads must be {tuple(self.L.shape)}, got {tuple(L.shape)}")

@@ -43,14 +43,12 @@ from mspr_torch.heads.mahalanobis import shrink_toward_euclidean
 from mspr_torch.heads.neighbours import ImpostorCandidates, select_target_neighbours
 from mspr_torch.scales import Tiling
 from mspr_torch.training.refresh import RefreshSchedule
-from mspr_torch.training.settings import DEFAULT_OPTIMIZER, OptimizerFactory
+from mspr_torch.training.settings import DEFAULT_OPTIMIZER, SHRINKAGE_RULES, OptimizerFactory
 
 log = logging.getLogger(__name__)
 
 #: Version of the ``mspr_heads`` block written into checkpoints.
 CHECKPOINT_FORMAT = 1
-#: How validation picks each head's shrinkage from the grid (``heads.shrinkage_rule``).
-SHRINKAGE_RULES = ("best", "one_se")
 
 
 def split_reference(n_frames: int, val_every: int = 5) -> tuple[torch.Tensor, torch.Tensor]:

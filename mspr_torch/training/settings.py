@@ -20,6 +20,10 @@ from mspr_torch.data.augment import ConditionAugment
 from mspr_torch.heads.lmnn import LMNNLoss
 from mspr_torch.training.refresh import RefreshSchedule
 
+#: How validation picks each head's shrinkage from the grid (``heads.shrinkage_rule``,
+#: ``heads.single_frame_rule``).
+SHRINKAGE_RULES = ("best", "one_se")
+
 #: ``params -> Optimizer``, e.g. a Hydra ``_partial_`` or a ``functools.partial``.
 OptimizerFactory = Callable[[Iterable[torch.nn.Parameter]], torch.optim.Optimizer]
 
@@ -93,8 +97,8 @@ class HeadTraining:
         if self.shrinkage_by not in ("head", "scale", "all"):
             raise ValueError(f"shrinkage_by must be 'head', 'scale' or 'all', got {self.shrinkage_by!r}")
         for name in ("shrinkage_rule", "single_frame_rule"):
-            if getattr(self, name) not in ("best", "one_se"):
-                raise ValueError(f"{name} must be 'best' or 'one_se', got {getattr(self, name)!r}")
+            if getattr(self, name) not in SHRINKAGE_RULES:
+                raise ValueError(f"{name} must be one of {SHRINKAGE_RULES}, got {getattr(self, name)!r}")
         if self.anchor_views not in ("all", "other"):
             raise ValueError(f"anchor_views must be 'all' or 'other', got {self.anchor_views!r}")
         if self.augment is not None and not isinstance(self.augment, ConditionAugment):

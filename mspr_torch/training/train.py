@@ -119,9 +119,9 @@ def load_head_checkpoint(
     bank = HeadBank(scales, in_dim=meta["in_dim"], out_dim=meta["out_dim"])
     L = ckpt["state_dict"]["bank.L"]
     alpha = ckpt["state_dict"].get("shrink_alpha")
-    single = ckpt["state_dict"].get("single_frame_alpha", alpha)  # None: a checkpoint from before it
-    if single is not None and bool((single != 1).any()):
-        bank.set_single_frame_heads(shrink_toward_euclidean(L, single))
+    single = ckpt["state_dict"].get("single_frame_alpha")  # None: a checkpoint from before it
+    if single is not None and not torch.equal(single, torch.ones_like(single) if alpha is None else alpha):
+        bank.set_single_frame_heads(shrink_toward_euclidean(L, single))  # else: the heads themselves
     if alpha is not None and bool((alpha != 1).any()):
         L = shrink_toward_euclidean(L, alpha)  # the heads as validation chose them
     bank.load_heads({"L": L})
