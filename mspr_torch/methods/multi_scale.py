@@ -60,9 +60,10 @@ class MultiScale(Method):
         sizes = [s.size for s in inputs.scales(self.embeddings)]
         stage = search_speeds(
             inputs, self.embeddings,
-            verify=lambda hyps, cap: self._verify(verifier, hyps, inputs, sizes, cap),
+            verify=lambda hyps, cap, alternative=None: self._verify(verifier, hyps, inputs, sizes, cap, alternative),
             frame_match=lambda hyp, ms: hyp.to_frames(ms.match),
             sizes=sizes,
+            relimit=lambda hyp, ms, cap: verifier.with_scale_limit(ms, hyp.scales, hyp.per_step(cap)),
         )
         runs, match, winner, n_runs = stage.runs, stage.match, stage.winner, stage.n_verified
         extra = {"mode": runs[0][1].mode}
@@ -80,12 +81,14 @@ class MultiScale(Method):
         inputs: MethodInputs,
         sizes: list[int],
         scale_limit: torch.Tensor | None = None,
+        alternative_limit: int | None = None,
     ) -> list:
         """Verify every hypothesis: one MultiScaleMatch each.
 
         Every scale of a hypothesis sees the query resampled alike (one speed per
         anchor), and at each frame all hypotheses use the same scales. ``scale_limit``:
-        None, or (Q,) long per query frame, the hierarchy there (``CoarseToFine``'s).
+        None, or (Q,) long per query frame, the hierarchy there; ``alternative_limit``:
+        also answer as the L smallest scales would (both ``CoarseToFine``'s).
         """
         cap = None
         if len(hyps) > 1:
@@ -93,7 +96,8 @@ class MultiScale(Method):
             cap = common_scale_counts([h.steps for h in hyps], n_query, sizes, verifier.matcher.anchor)
         return [
             verifier(hyp.scales, hierarchy_sizes=sizes, max_scales=None if cap is None else hyp.per_step(cap),
-                     scale_limit=None if scale_limit is None else hyp.per_step(scale_limit))
+                     scale_limit=None if scale_limit is None else hyp.per_step(scale_limit),
+                     alternative_limit=alternative_limit)
             for hyp in hyps
         ]
 

@@ -25,7 +25,12 @@ from mspr_torch.methods.inputs import MethodInputs, SpeedHypothesis
 #: ``(hypotheses, scale_limit) -> one result per hypothesis`` (the method's own verification);
 #: ``scale_limit``: None, or (Q,) long, the hierarchy (its smallest scales) that the windows
 #: anchored at each query frame are verified with (``CoarseToFine``'s ``scale_limit``).
-Verify = Callable[[list[SpeedHypothesis], "torch.Tensor | None"], list[Any]]
+#: With a :data:`Relimit`, also called as ``(hypotheses, None, L)``: verify, and prepare each
+#: result to be answered later as if limited to the L smallest scales (``alternative_limit``).
+Verify = Callable[..., list[Any]]
+#: ``(hypothesis, its result prepared for L, scale_limit) -> the result under scale_limit``,
+#: without verifying again (``CoarseToFine.with_scale_limit``).
+Relimit = Callable[[SpeedHypothesis, Any, torch.Tensor], Any]
 #: ``(hypothesis, its result) -> Match over the Q query frames`` (the answers to compare).
 FrameMatch = Callable[[SpeedHypothesis, Any], Match]
 
@@ -56,7 +61,13 @@ def verify_stage(
     scale_limit: torch.Tensor | None = None,
 ) -> SpeedStage:
     """Verify ``hyps`` (with a hierarchy of ``scale_limit`` scales per query frame) and keep each frame's most confident answer."""
-    results = verify(hyps, scale_limit)
+    return stage_of(hyps, verify(hyps, scale_limit), frame_match, inputs, n_before)
+
+
+def stage_of(
+    hyps: list[SpeedHypothesis], results: list[Any], frame_match: FrameMatch, inputs: MethodInputs, n_before: int = 0
+) -> SpeedStage:
+    """The stage of verified hypotheses: each frame keeps its most confident answer."""
     runs = list(zip(hyps, results))
     match, winner = best_per_frame([frame_match(h, r) for h, r in runs], inputs.speed_smoothing)
     return SpeedStage(runs, match, winner, n_before + len(runs))
@@ -89,6 +100,7 @@ def search_speeds(
     verify: Verify,
     frame_match: FrameMatch,
     sizes: list[int] | None = None,
+    relimit: Relimit | None = None,
 ) -> SpeedStage:
     """The query verified under the inputs' speed hypotheses, stage by stage.
 
@@ -112,6 +124,9 @@ def search_speeds(
             (``changing_ratio``), the profile's and the grid's answers there use only
             the windows of at most ``speed_search.changing_max_frames`` frames
             (:func:`changing_scale_cap`). None: every scale everywhere.
+        relimit: how the method answers a grid result again with that cap, when its
+            verification can prepare for it (``verify(hyps, None, L)``): the grid's
+            windows are then not verified twice. None: the grid is verified again.
 
     Returns:
         The last stage.
@@ -121,15 +136,21 @@ def search_speeds(
     stage = None
     grid = compete = cap = None
     if source in ("grid", "both"):
-        stage = verify_stage(list(inputs.hypotheses(embeddings)), verify, frame_match, inputs)
+        # the grid's windows answered with the short scales too, for where the speed turns out to change
+        short = _short_scales(inputs, sizes, source) if relimit is not None else None
+
+        def verify_grid(hyps: list[SpeedHypothesis], n_before: int = 0) -> SpeedStage:
+            results = verify(hyps, None) if short is None else verify(hyps, None, short)
+            return stage_of(hyps, results, frame_match, inputs, n_before)
+
+        stage = verify_grid(list(inputs.hypotheses(embeddings)))
         if inputs.speed_search and inputs.speed_profile_frames:
             # where the query stands still alone (placed by the grid's answers): the grid again,
             # those stops held (letting the unheld answers compete brings back their confident
             # false matches after the stop)
             hold = inputs.stops_to_hold(stage.match.index)
             if hold is not None:
-                hyps = list(inputs.hypotheses(embeddings, hold))
-                stage = verify_stage(hyps, verify, frame_match, inputs, stage.n_verified)
+                stage = verify_grid(list(inputs.hypotheses(embeddings, hold)), stage.n_verified)
             # again along the speed profile the grid found, and around it
             estimate = interpolated_speed([frame_match(h, r) for h, r in stage.runs], [h.speed for h, _ in stage.runs])
             profile = speed_profile(estimate, inputs.speed_profile_frames, skip=hold)
@@ -145,7 +166,10 @@ def search_speeds(
                 grid = stage if bool(compete.any()) else None
                 if grid is not None and sizes is not None:
                     cap = changing_scale_cap(compete, inputs.speed.short_scales(sizes), len(sizes))
-                if cap is not None:  # the grid again, its answers where the speed changes on short windows
+                if cap is not None and short is not None:  # the grid's answers with the short scales there
+                    grid = stage_of([h for h, _ in stage.runs], [relimit(h, r, cap) for h, r in stage.runs],
+                                    frame_match, inputs, stage.n_verified)
+                elif cap is not None:  # the grid again, its answers where the speed changes on short windows
                     grid = verify_stage([h for h, _ in stage.runs], verify, frame_match, inputs,
                                         stage.n_verified, scale_limit=cap)
     if source in ("alignment", "both"):
@@ -166,3 +190,13 @@ def search_speeds(
         winner = torch.where(pick == 0, stage.winner, grid.winner + len(stage.runs))
         stage = SpeedStage(stage.runs + grid.runs, both, winner, stage.n_verified)
     return stage
+
+
+def _short_scales(inputs: MethodInputs, sizes: list[int] | None, source: str) -> int | None:
+    """The scales where the speed changes (:meth:`~mspr_torch.matching.SpeedSearch.short_scales`),
+    when the grid's answers may have to compete with them; None when they never do."""
+    speed = inputs.speed
+    if (sizes is None or not inputs.speed_search or not inputs.speed_profile_frames or source != "grid"
+            or speed.keep_grid or speed.changing_ratio is None):
+        return None
+    return speed.short_scales(sizes)

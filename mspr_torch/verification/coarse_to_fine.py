@@ -69,6 +69,50 @@ def _chunks_of_runs(todo: torch.Tensor, width: int, max_gap: int) -> list[torch.
 
 
 @dataclass(frozen=True)
+class WindowAnswers:
+    """Every window's answer before the rule's final adjustment, and what it was verified with.
+
+    Attributes:
+        start: (K,) long final reference start per fine window (-1: none).
+        cost: (K,) its confidence (+inf: not verified).
+        n_scales: (K,) long scales available to each window (the rule's ``finalise`` reads it).
+        hyp_start, hyp_cost, hyp_head: (C, K) each scale's own hypothesis per window
+            (-1 / +inf / 0 where the scale was not used).
+    """
+
+    start: torch.Tensor
+    cost: torch.Tensor
+    n_scales: torch.Tensor
+    hyp_start: torch.Tensor
+    hyp_cost: torch.Tensor
+    hyp_head: torch.Tensor
+
+
+@dataclass(frozen=True)
+class LimitedAlternative:
+    """What :meth:`CoarseToFine.with_scale_limit` needs to answer as a smaller hierarchy would.
+
+    Attributes:
+        limit: L, the hierarchy of the L smallest scales the alternative verified with.
+        hierarchy: the window lengths of the whole hierarchy.
+        full: every window's answer with the whole hierarchy (as verified).
+        limited: every window's answer had it been limited to L scales.
+        anchors: (K,) long each fine window's anchor frame.
+        starts: (K,) long each fine window's first query frame.
+        n_query, n_ref: Q and R.
+    """
+
+    limit: int
+    hierarchy: tuple[int, ...]
+    full: WindowAnswers
+    limited: WindowAnswers
+    anchors: torch.Tensor
+    starts: torch.Tensor
+    n_query: int
+    n_ref: int
+
+
+@dataclass(frozen=True)
 class MultiScaleMatch:
     """Result of multi-scale verification.
 
@@ -78,12 +122,16 @@ class MultiScaleMatch:
             windows sharing the final match's anchors, smallest scale first (for plots).
         sizes: window lengths S, smallest first.
         mode: the name of the combination rule used.
+        alternative: with ``CoarseToFine(..., alternative_limit=L)``, every window's
+            answer under the L smallest scales too (for :meth:`CoarseToFine.with_scale_limit`);
+            None otherwise.
     """
 
     match: Match
     per_scale: tuple[ScaleMatch, ...]
     sizes: tuple[int, ...]
     mode: str
+    alternative: LimitedAlternative | None = None
 
 
 class CoarseToFine(nn.Module):
@@ -160,6 +208,7 @@ class CoarseToFine(nn.Module):
         max_scales: torch.Tensor | None = None,
         scale_limit: torch.Tensor | None = None,
         last_window_only: bool = False,
+        alternative_limit: int | None = None,
     ) -> MultiScaleMatch:
         """Verify the smallest scale's hypotheses with the coarser scales.
 
@@ -182,6 +231,10 @@ class CoarseToFine(nn.Module):
             last_window_only: verify only the last fine window (the streaming
                 localiser's current frame); every other frame gets no answer. Each
                 window is verified on its own, so its answer is the one it gets among all.
+            alternative_limit: L < the hierarchy's scales: also answer every window as
+                ``scale_limit`` = L would (from the same window costs, so only the rule
+                runs twice), kept in the result's ``alternative`` for
+                :meth:`with_scale_limit`; not with ``scale_limit`` or ``last_window_only``.
 
         Returns:
             MultiScaleMatch (final Match over the Q query frames, per-scale hypotheses).
@@ -219,50 +272,176 @@ class CoarseToFine(nn.Module):
                 raise ValueError(f"scale_limit must be (Q,) = ({n_q},), got {tuple(scale_limit.shape)}")
             n_full = scale_limit.to(dev)[anchors].clamp(1, len(full_sizes))
             n_avail = torch.minimum(n_avail, n_full)
+        if alternative_limit is not None:
+            if scale_limit is not None or last_window_only:
+                raise ValueError("alternative_limit goes without scale_limit and last_window_only")
+            if not (isinstance(alternative_limit, int) and 1 <= alternative_limit < len(full_sizes)):
+                raise ValueError(f"alternative_limit must be an int in 1..{len(full_sizes) - 1} (fewer than "
+                                 f"the hierarchy's {len(full_sizes)} scales), got {alternative_limit!r}")
         n_win = anchors.numel()
-        inf = float("inf")
-        # Per-scale hypotheses (unrestricted argmin) and the final choice, per window.
-        hyp_start = torch.full((len(scales), n_win), -1, dtype=torch.long, device=dev)
-        hyp_cost = torch.full((len(scales), n_win), inf, dtype=dtype, device=dev)
-        hyp_head = torch.zeros((len(scales), n_win), dtype=torch.long, device=dev)
-        final_start = torch.full((n_win,), -1, dtype=torch.long, device=dev)
-        final_cost = torch.full((n_win,), inf, dtype=dtype, device=dev)
+        full = self._empty_answers(len(scales), n_avail, dtype)
+        limited = alt_n_full = None
+        if alternative_limit is not None:
+            alt_n_full = n_full.clamp(max=alternative_limit)
+            limited = self._empty_answers(len(scales), torch.minimum(n_avail, alt_n_full), dtype)
         per_chunk = mt.windows_per_chunk()
         buffers = WorkBuffers()  # one pair for every chunk of every scale
-        groups = [  # (windows, scales they use, their hierarchy), one hierarchy after the other
-            (torch.nonzero((n_avail == n_sc) & (n_full == g)).squeeze(1), n_sc, full_sizes[:g])
-            for g in torch.unique(n_full).tolist()
-            for n_sc in self.hierarchy.scale_counts(min(g, len(scales)))
-        ]
-        for todo, n_sc, group_sizes in groups:
+        for todo, n_sc, group_sizes, alt in self._groups(n_avail, n_full, alternative_limit, full_sizes,
+                                                         len(scales)):
             sub, sub_alpha = scales[:n_sc], alpha[:n_sc]
             for win in _chunks_of_runs(todo, per_chunk, max_gap=sizes[n_sc - 1]):  # (k,) window indices
                 anc = anchors[win]
-                rows = []  # per available scale (k, P_s) costs
+                rows, hyp = [], []  # per available scale (k, P_s) costs, and its own best starts
                 for si, (s, a) in enumerate(zip(sub, sub_alpha)):
                     cost, best, arg, head = mt.window_best(
                         s, anc - a, normalise_windows=self.rule.normalise_windows, buffers=buffers
                     )
-                    hyp_start[si, win] = arg
-                    hyp_cost[si, win] = best
-                    hyp_head[si, win] = head
+                    hyp.append((arg, best, head))
                     rows.append(cost)
-                chunk = WindowChunk(
-                    rows, hyp_start[:n_sc, win], tuple(sizes[:n_sc]), tuple(sub_alpha), group_sizes
-                )
-                start, conf = self.rule.combine(chunk, self.hierarchy)
-                final_start[win], final_cost[win] = start, conf
-        final_cost = self.rule.finalise(final_cost, n_avail, self.hierarchy)
-        final_start = torch.where(torch.isfinite(final_cost), final_start, -1)
-        ones = torch.ones(n_win, dtype=torch.float64, device=dev)
-        match = mt.frame_match(starts1, final_start, final_cost, ones, s1, n_q, n_r)
+                if group_sizes is not None:  # the windows' own hierarchy
+                    self._combine(full, win, rows, hyp, sizes, sub_alpha, group_sizes)
+                if alt is not None:  # as the L smallest scales would answer them
+                    n_alt, alt_sizes = alt
+                    self._combine(limited, win, rows[:n_alt], hyp[:n_alt], sizes, sub_alpha, alt_sizes)
+        match, per_scale = self._finish(full, starts1, anchors, alpha, scales, n_q, n_r)
+        alternative = None
+        if limited is not None:
+            alternative = LimitedAlternative(alternative_limit, full_sizes, full, limited, anchors, starts1, n_q, n_r)
+        return MultiScaleMatch(match, per_scale, tuple(sizes), self.mode, alternative)
+
+    def with_scale_limit(
+        self, result: MultiScaleMatch, scales: Sequence[ScaleEmbeddings | ScaleDistances], scale_limit: torch.Tensor
+    ) -> MultiScaleMatch:
+        """The answers :meth:`forward` gives with ``scale_limit``, from a result verified with
+        ``alternative_limit`` on the same scales and arguments: no window costs again.
+
+        Args:
+            result: ``forward(scales, ..., alternative_limit=L)``.
+            scales: the scales that result verified (for their sizes and anchor offsets).
+            scale_limit: (Q,) long per query frame, L or at least the whole hierarchy.
+
+        Returns:
+            MultiScaleMatch as ``forward(scales, ..., scale_limit=scale_limit)``, up to the
+            rounding of sums over other chunks of windows.
+        """
+        alt = result.alternative
+        if alt is None:
+            raise ValueError("with_scale_limit needs a result verified with alternative_limit")
+        if scale_limit.shape != (alt.n_query,):
+            raise ValueError(f"scale_limit must be (Q,) = ({alt.n_query},), got {tuple(scale_limit.shape)}")
+        scales = self._check(scales)
+        at = scale_limit.to(alt.anchors.device)[alt.anchors]
+        other = (at != alt.limit) & (at < len(alt.hierarchy))
+        if bool(other.any()):
+            raise ValueError(f"scale_limit holds {sorted(set(at[other].tolist()))}: this result answers with "
+                             f"{alt.limit} scales or the whole hierarchy ({len(alt.hierarchy)}) only")
+        lim = at == alt.limit
+
+        def pick(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+            return torch.where(lim, b, a)
+
+        f, g = alt.full, alt.limited
+        merged = WindowAnswers(
+            pick(f.start, g.start), pick(f.cost, g.cost), pick(f.n_scales, g.n_scales),
+            pick(f.hyp_start, g.hyp_start), pick(f.hyp_cost, g.hyp_cost), pick(f.hyp_head, g.hyp_head),
+        )
+        alpha = [anchor_offset(s.size, self.matcher.anchor) for s in scales]
+        match, per_scale = self._finish(merged, alt.starts, alt.anchors, alpha, scales, alt.n_query, alt.n_ref)
+        return MultiScaleMatch(match, per_scale, result.sizes, self.mode)
+
+    @staticmethod
+    def _empty_answers(n_scales: int, n_avail: torch.Tensor, dtype: torch.dtype) -> WindowAnswers:
+        """No answer yet for any of the K windows, which have ``n_avail`` (K,) scales each."""
+        inf, n_win, dev = float("inf"), n_avail.numel(), n_avail.device
+        return WindowAnswers(
+            torch.full((n_win,), -1, dtype=torch.long, device=dev),
+            torch.full((n_win,), inf, dtype=dtype, device=dev),
+            n_avail,
+            torch.full((n_scales, n_win), -1, dtype=torch.long, device=dev),
+            torch.full((n_scales, n_win), inf, dtype=dtype, device=dev),
+            torch.zeros((n_scales, n_win), dtype=torch.long, device=dev),
+        )
+
+    def _groups(
+        self,
+        n_avail: torch.Tensor,
+        n_full: torch.Tensor,
+        limit: int | None,
+        full_sizes: tuple[int, ...],
+        n_given: int,
+    ) -> list[tuple[torch.Tensor, int, tuple[int, ...] | None, tuple[int, tuple[int, ...]] | None]]:
+        """The windows verified together: (windows, scales computed, their own hierarchy or None
+        where only the alternative wants them, (scales, hierarchy) of the alternative or None).
+
+        A window of hierarchy g with C' scales available is verified when C' is one of the
+        policy's ``scale_counts(g)``; as the alternative, with min(C', L) scales of a
+        hierarchy of min(g, L).
+        """
+        def verified(n_sc: torch.Tensor, g: torch.Tensor) -> torch.Tensor:
+            ok = torch.zeros_like(n_sc, dtype=torch.bool)
+            for gv in torch.unique(g).tolist():
+                counts = torch.tensor(self.hierarchy.scale_counts(min(gv, n_given)), device=n_sc.device)
+                ok |= (g == gv) & torch.isin(n_sc, counts)
+            return ok
+
+        own = verified(n_avail, n_full)
+        key_own = torch.where(own, n_full, 0)
+        if limit is None:
+            alt_sc = torch.zeros_like(n_avail)
+        else:
+            alt_n_full = n_full.clamp(max=limit)
+            alt_sc = torch.minimum(n_avail, alt_n_full)
+            alt_sc = torch.where(verified(alt_sc, alt_n_full), alt_sc, 0)
+        # scales computed: the window's own C' (where verified), else only the alternative's
+        n_sc = torch.where(own, n_avail, alt_sc)
+        groups = []
+        for g, c, a in torch.unique(torch.stack([key_own, n_sc, alt_sc]), dim=1).t().tolist():
+            if c == 0:
+                continue
+            todo = torch.nonzero((key_own == g) & (n_sc == c) & (alt_sc == a)).squeeze(1)
+            alt = None if a == 0 else (a, full_sizes[:limit])  # n_full is the whole hierarchy here
+            groups.append((todo, c, full_sizes[:g] if g else None, alt))
+        return groups
+
+    def _combine(
+        self,
+        out: WindowAnswers,
+        win: torch.Tensor,
+        rows: list[torch.Tensor],
+        hyp: list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]],
+        sizes: list[int],
+        alpha: Sequence[int],
+        group_sizes: tuple[int, ...],
+    ) -> None:
+        """The rule's answers for windows ``win`` from the C' scales of ``rows``, into ``out``."""
+        n_sc = len(rows)
+        for si, (arg, best, head) in enumerate(hyp):
+            out.hyp_start[si, win] = arg
+            out.hyp_cost[si, win] = best
+            out.hyp_head[si, win] = head
+        chunk = WindowChunk(rows, out.hyp_start[:n_sc, win], tuple(sizes[:n_sc]), tuple(alpha[:n_sc]), group_sizes)
+        out.start[win], out.cost[win] = self.rule.combine(chunk, self.hierarchy)
+
+    def _finish(
+        self,
+        answers: WindowAnswers,
+        starts1: torch.Tensor,
+        anchors: torch.Tensor,
+        alpha: Sequence[int],
+        scales: Sequence[ScaleEmbeddings | ScaleDistances],
+        n_q: int,
+        n_r: int,
+    ) -> tuple[Match, tuple[ScaleMatch, ...]]:
+        """The final Match over the query frames and each scale's hypotheses, from every window's answer."""
+        mt = self.matcher
+        final_cost = self.rule.finalise(answers.cost, answers.n_scales, self.hierarchy)
+        final_start = torch.where(torch.isfinite(final_cost), answers.start, -1)
+        ones = torch.ones(anchors.numel(), dtype=torch.float64, device=anchors.device)
+        match = mt.frame_match(starts1, final_start, final_cost, ones, scales[0].size, n_q, n_r)
         per_scale = []
         for si, (s, a) in enumerate(zip(scales, alpha)):
             ws = anchors - a
-            m_s = mt.frame_match(ws, hyp_start[si], hyp_cost[si], ones, s.size, n_q, n_r)
-            per_scale.append(
-                ScaleMatch(
-                    s.size, m_s, ws, hyp_start[si], hyp_cost[si], hyp_head[si], ones.to(dtype)
-                )
-            )
-        return MultiScaleMatch(match, tuple(per_scale), tuple(s.size for s in scales), self.mode)
+            hs, hc, hh = answers.hyp_start[si], answers.hyp_cost[si], answers.hyp_head[si]
+            m_s = mt.frame_match(ws, hs, hc, ones, s.size, n_q, n_r)
+            per_scale.append(ScaleMatch(s.size, m_s, ws, hs, hc, hh, ones.to(hc.dtype)))
+        return match, tuple(per_scale)

@@ -278,3 +278,44 @@ def test_the_grid_competes_where_the_speed_changes(traverses):
     _, _, plain = run(variant, ref, qv, SpeedSearch(changing_ratio=None))
     _, _, default = run(variant, ref, qv, SpeedSearch())
     assert torch.equal(plain.index, default.index) and torch.equal(plain.cost, default.cost)
+
+
+def test_where_the_speed_changes_the_grid_is_not_verified_twice(traverses, monkeypatch):
+    """The grid's answers with the short windows come from its one verification
+    (``CoarseToFine(alternative_limit=...)``), equal to verifying the grid again with the cap."""
+    import mspr_torch.methods.multi_scale as multi_scale
+    from mspr_torch.methods import speed_stages
+
+    pair, ref, qry = traverses
+    params = {"speed_lo": 0.7, "speed_hi": 1.4, "period_frames": 300}
+    variant = speed_variant(pair, "smooth", drop_distance=True, **params)
+    qv = qry[torch.as_tensor(variant_frames(N, "smooth", **params))]
+    calls = []
+    forward = CoarseToFine.forward
+
+    def counted(self, *args, **kwargs):
+        calls.append(kwargs.get("scale_limit") is not None)
+        return forward(self, *args, **kwargs)
+
+    monkeypatch.setattr(CoarseToFine, "forward", counted)
+    search = SpeedSearch(changing_max_frames=12)  # where the speed changes: windows 6 and 12 only
+    _, _, once = run(variant, ref, qv, search)
+    n_once, calls[:] = len(calls), []
+
+    def verify_again(*args, **kwargs):
+        kwargs.pop("relimit")
+        return speed_stages.search_speeds(*args, **kwargs)
+
+    monkeypatch.setattr(multi_scale, "search_speeds", verify_again)
+    _, _, twice = run(variant, ref, qv, search)
+    n_grid = len(search.speeds)
+    assert sum(calls) == n_grid + len(search.refine_factors)  # the gate fired: the grid was capped
+    assert n_once == len(calls) - n_grid
+    assert torch.equal(once.index, twice.index)
+    torch.testing.assert_close(once.cost, twice.cost, rtol=1e-5, atol=1e-5)
+    answered = ~once.speed.isnan()
+    assert torch.equal(answered, ~twice.speed.isnan())
+    # sums over other chunks of windows round otherwise: near ties between hypotheses with the
+    # same answer may then pick another one's speed (3 of 843 frames here)
+    same_speed = (once.speed[answered] - twice.speed[answered]).abs() < 1e-9
+    assert float(same_speed.double().mean()) > 0.99

@@ -487,3 +487,78 @@ def test_interleaved_scale_limits_answer_as_each_hierarchy():
     keep = (limit == 3) & torch.isfinite(full.cost)
     assert torch.equal(out.index[keep], full.index[keep])
     torch.testing.assert_close(out.cost[keep], full.cost[keep], rtol=1e-12, atol=1e-12)
+
+
+def _same_verification(a, b):
+    """Two MultiScaleMatch results agree: answers, confidences and every scale's hypotheses."""
+    close = lambda x, y: torch.testing.assert_close(x, y, rtol=1e-12, atol=1e-12)  # noqa: E731
+    assert torch.equal(a.match.index, b.match.index)
+    close(a.match.cost, b.match.cost)
+    assert len(a.per_scale) == len(b.per_scale)
+    for pa, pb in zip(a.per_scale, b.per_scale):
+        assert torch.equal(pa.ref_start, pb.ref_start) and torch.equal(pa.head, pb.head)
+        close(pa.cost, pb.cost)
+        assert torch.equal(pa.match.index, pb.match.index)
+
+
+@pytest.mark.parametrize("mode,partial,calibration", [
+    ("fused", True, "absent_zero"), ("fused", True, "group_zscore"), ("paper", True, "absent_zero"),
+    ("paper", False, "absent_zero"), ("coherence", True, "absent_zero"), ("fused", False, "absent_zero"),
+])
+@pytest.mark.parametrize("anchor", ["end", "center"])
+def test_alternative_limit_answers_as_verifying_again_with_the_limit(mode, partial, calibration, anchor):
+    """One pass with alternative_limit, then with_scale_limit = forward with scale_limit, for any limit pattern."""
+    query, ref = small_problem(seed=11, n=70)
+    sizes = (3, 6, 12, 18)
+    emb = [ScaleEmbeddings(s, query, ref) for s in sizes]
+    ver = verifier(mode=mode, partial=partial, partial_confidence=calibration,
+                   matcher=SequenceMatcher(anchor=anchor, chunk_rows=8))
+    g = torch.Generator().manual_seed(2)
+    limit = torch.where(torch.rand(query.shape[1], generator=g) < 0.5, 2, 4).long()
+    limit[30:45] = 2  # a long run too
+    cap = torch.full((query.shape[1],), 4, dtype=torch.long)
+    cap[50:60] = 3  # fewer scales compared at some frames (max_scales): absent, not a smaller hierarchy
+    for kwargs in ({}, {"max_scales": cap}):
+        once = ver(emb, alternative_limit=2, **kwargs)
+        _same_verification(once, ver(emb, **kwargs))  # the primary answers are unchanged
+        again = ver(emb, scale_limit=limit, **kwargs)
+        _same_verification(ver.with_scale_limit(once, emb, limit), again)
+        # the limit matters here: the long scales go unused where it holds, and fused confidences move
+        assert (again.per_scale[2].ref_start == -1).sum() > (once.per_scale[2].ref_start == -1).sum()
+        if mode == "fused":
+            both = torch.isfinite(again.match.cost) & torch.isfinite(once.match.cost)
+            assert not torch.allclose(again.match.cost[both], once.match.cost[both])
+        # no limit anywhere: the full answers
+        _same_verification(ver.with_scale_limit(once, emb, torch.full_like(limit, 9)), ver(emb, **kwargs))
+
+
+def test_alternative_limit_with_scales_left_out_of_the_hierarchy():
+    """Hypotheses too short for the longest window pass fewer scales than the hierarchy holds."""
+    query, ref = small_problem(seed=12, n=60)
+    hierarchy = [3, 6, 12, 24]
+    emb = [ScaleEmbeddings(s, query, ref) for s in hierarchy[:3]]
+    ver = verifier(mode="fused", partial=True)
+    limit = torch.full((query.shape[1],), 4, dtype=torch.long)
+    limit[::3] = 2
+    once = ver(emb, hierarchy_sizes=hierarchy, alternative_limit=2)
+    _same_verification(ver.with_scale_limit(once, emb, limit),
+                       ver(emb, hierarchy_sizes=hierarchy, scale_limit=limit))
+
+
+def test_alternative_limit_errors():
+    query, ref = small_problem(seed=13, n=40)
+    emb = [ScaleEmbeddings(s, query, ref) for s in (3, 6, 12)]
+    ver = verifier(mode="fused", partial=True)
+    limit = torch.full((query.shape[1],), 2, dtype=torch.long)
+    for bad in (0, 3, 2.0):
+        with pytest.raises(ValueError, match="alternative_limit must be"):
+            ver(emb, alternative_limit=bad)
+    with pytest.raises(ValueError, match="without scale_limit"):
+        ver(emb, alternative_limit=2, scale_limit=limit)
+    with pytest.raises(ValueError, match="needs a result verified with alternative_limit"):
+        ver.with_scale_limit(ver(emb), emb, limit)
+    once = ver(emb, alternative_limit=2)
+    with pytest.raises(ValueError, match=r"scale_limit holds \[1\]"):
+        ver.with_scale_limit(once, emb, torch.ones_like(limit))
+    with pytest.raises(ValueError, match="scale_limit must be"):
+        ver.with_scale_limit(once, emb, limit[:-1])
