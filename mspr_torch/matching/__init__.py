@@ -18,6 +18,7 @@ from mspr_torch.matching.resample import ResampledTraverse, match_to_frames, res
 from mspr_torch.matching.sequence import sequence_cost, sequence_cost_speeds, speed_offsets
 from mspr_torch.matching.single_scale import (
     ScaleDistances,
+    ScaleWindowSums,
     ScaleEmbeddings,
     ScaleMatch,
     SequenceMatcher,
@@ -45,6 +46,7 @@ __all__ = [
     "centring_mode",
     "ResampledTraverse",
     "ScaleDistances",
+    "ScaleWindowSums",
     "ScaleEmbeddings",
     "ScaleMatch",
     "SequenceMatcher",

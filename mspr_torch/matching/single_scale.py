@@ -221,6 +221,46 @@ class ScaleDistances:
 
 
 @dataclass(frozen=True)
+class ScaleWindowSums:
+    """The sequence sums of one scale's last query window, already computed.
+
+    The streaming localiser under speed search keeps each hypothesis's window sums up to
+    date step by step (one row in, one row out) rather than summing the window's S rows
+    again each frame. Only the window ending at the last of the ``n_query`` steps can be
+    verified with them (``CoarseToFine(..., last_window_only=True)``).
+
+    Attributes:
+        size: S, window length.
+        sums: (M, P) per head ``sum_t d[n - S + t, p + t]``, P = R - S + 1 reference starts.
+        n_query: n steps of the query so far (the window covers steps n - S .. n - 1).
+        dtype: the dtype of the costs returned (``sums`` may hold a wider one).
+    """
+
+    size: int
+    sums: torch.Tensor
+    n_query: int
+    dtype: torch.dtype
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.sums, torch.Tensor) or self.sums.ndim != 2:
+            raise ValueError("ScaleWindowSums: sums must be an (M, P) tensor")
+        if not isinstance(self.size, int) or not 1 <= self.size <= self.n_query:
+            raise ValueError(f"ScaleWindowSums: size must be an int in 1..{self.n_query}, got {self.size!r}")
+
+    @property
+    def n_ref(self) -> int:
+        return self.sums.shape[1] + self.size - 1
+
+    @property
+    def n_heads(self) -> int:
+        return self.sums.shape[0]
+
+    @property
+    def device(self) -> torch.device:
+        return self.sums.device
+
+
+@dataclass(frozen=True)
 class ScaleMatch:
     """Hypotheses of one scale: per query window and per query frame.
 
@@ -546,7 +586,7 @@ class SequenceMatcher(nn.Module):
 
     def _window_seq(
         self,
-        scale: ScaleEmbeddings | ScaleDistances,
+        scale: ScaleEmbeddings | ScaleDistances | ScaleWindowSums,
         starts: torch.Tensor,
         normalise_windows: bool,
         buffers: WorkBuffers | None = None,
@@ -569,6 +609,14 @@ class SequenceMatcher(nn.Module):
             if normalise_windows:  # lines that leave the reference are +inf
                 seq = zscore_rows(seq, ignore_inf=True, out=seq)
             return seq, seq.dtype
+        if isinstance(scale, ScaleWindowSums):
+            if starts.numel() != 1 or w0 != scale.n_query - size:
+                raise ValueError(f"ScaleWindowSums hold the window starting at step {scale.n_query - size} "
+                                 f"only, not those starting at {starts.tolist()}")
+            seq = scale.sums.to(accumulation_dtype(scale.dtype), copy=True)[:, None]  # [M, 1, P]
+            if normalise_windows:
+                seq = zscore_rows(seq, out=seq)
+            return seq, scale.dtype
         if isinstance(scale, ScaleDistances) and starts.numel() == 1:
             # One window of given rows (the streaming localiser's current frame): its
             # diagonals read in place, no copy into work buffers.

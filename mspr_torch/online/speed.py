@@ -28,7 +28,8 @@ import numpy as np
 import torch
 
 from mspr_torch.match import Match
-from mspr_torch.matching import ScaleDistances, SpeedSearch, best_per_frame, interpolated_speed
+from mspr_torch.matching import ScaleDistances, ScaleWindowSums, SpeedSearch, best_per_frame, interpolated_speed
+from mspr_torch.matching.single_scale import diagonal_sums
 from mspr_torch.matching.stationary import (
     HOLD_LOOKBACK,
     StillRule,
@@ -88,6 +89,8 @@ class _Hypothesis:
     distance: PseudoDistance
     speed_at: Callable[[int], float]  # frame -> reported speed (reference frames per query frame)
     cached: dict[int, tuple[int, StreamAnswer]] = field(default_factory=dict)  # scale limit -> (step, answer)
+    # window length -> (step, (M, P) float64 sums of the window ending there), kept up to date
+    sums: dict[int, tuple[int, torch.Tensor]] = field(default_factory=dict)
 
 
 NO_ANSWER = StreamAnswer(-1, math.inf, math.nan, None)
@@ -292,7 +295,8 @@ class StreamingSpeedSearch:
         if n < self.sizes[0]:
             return NO_ANSWER
         frames = hyp.distance.shown(k - n + 1, k)
-        if f - int(frames[0]) >= self.history:
+        trimmed = f - int(frames[0]) >= self.history
+        if trimmed:
             keep = f - frames < self.history
             if not self._warned:
                 log.warning("a window reaches back %d frames, beyond the %d kept; it is verified with the "
@@ -305,7 +309,12 @@ class StreamingSpeedSearch:
         cap = self._common_scales(stage, int(frames[-1]))
         dev = rows[0].device
         slots = torch.as_tensor(frames % self.history, dtype=torch.long, device=dev)
-        scales = [ScaleDistances(s, r, slots) for s, r in zip(self.sizes, rows) if s <= n]
+        scales = []
+        for s, r in zip(self.sizes, rows):
+            if s > n:
+                continue
+            sums = None if trimmed else self._window_sums(hyp, s, k, r, f)
+            scales.append(ScaleDistances(s, r, slots) if sums is None else ScaleWindowSums(s, sums, n, r.dtype))
         result = self.verifier(scales, hierarchy_sizes=self.sizes, last_window_only=True,
                                max_scales=torch.full((n,), cap, dtype=torch.long, device=dev),
                                scale_limit=torch.full((n,), limit, dtype=torch.long, device=dev))
@@ -314,6 +323,48 @@ class StreamingSpeedSearch:
                   else StreamAnswer(-1, cost, math.nan, None))
         hyp.cached[limit] = (k, answer)
         return StreamAnswer(index, cost, hyp.speed_at(f) if index >= 0 else math.nan, answer.verified)
+
+
+    def _window_sums(self, hyp: _Hypothesis, size: int, k: int, rows: torch.Tensor, f: int) -> torch.Tensor | None:
+        """(M, P) float64 sums of the window of ``size`` steps ending at step k of ``hyp``.
+
+        From the hypothesis's sums at an earlier step, step by step: the window moves one
+        step along the diagonal, so ``W_j[p] = W_{j-1}[p - 1] + d_j[p + S - 1] - d_{j-S}[p - 1]``
+        (and ``W_j[0]`` summed anew): two rows per step instead of S. In float64, so that
+        the running additions and subtractions stay exact to far below float32's rounding.
+        None where the rows needed are no longer held (the caller sums the window's rows).
+
+        Args:
+            rows: (M, >= H, R) the scale's distance rows, frame g at row g % H. f: this frame.
+        """
+        hist = self.history
+        state = hyp.sums.get(size)
+        if state is not None and state[0] == k:
+            return state[1]
+        if state is not None and size - 1 <= state[0] < k <= state[0] + size:
+            lo = state[0] + 1 - size  # the step that leaves the first window moved
+            shown = hyp.distance.shown(lo, k)  # frames at steps lo .. k
+            if f - int(shown[0]) < hist:
+                slot = torch.as_tensor(shown % hist, dtype=torch.long, device=rows.device)
+                cols = torch.arange(size, device=rows.device)
+                total = state[1]
+                for j in range(state[0] + 1, k + 1):
+                    i = j - lo  # position of step j in shown
+                    new, old = rows[:, slot[i]].double(), rows[:, slot[i - size]].double()  # [M, R]
+                    nxt = torch.empty_like(total)
+                    torch.add(total[:, :-1], new[:, size:], out=nxt[:, 1:])
+                    nxt[:, 1:] -= old[:, : total.shape[1] - 1]
+                    nxt[:, 0] = rows[:, slot[i - size + 1 : i + 1], cols].double().sum(1)  # [M, S] -> [M]
+                    total = nxt
+                hyp.sums[size] = (k, total)
+                return total
+        shown = hyp.distance.shown(k - size + 1, k)
+        if f - int(shown[0]) >= hist:
+            return None
+        slot = torch.as_tensor(shown % hist, dtype=torch.long, device=rows.device)
+        total = diagonal_sums(rows[:, slot].double())
+        hyp.sums[size] = (k, total)
+        return total
 
 
 def _as_match(a: StreamAnswer) -> Match:

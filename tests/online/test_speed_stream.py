@@ -130,3 +130,38 @@ def test_streamed_speed_search_refuses_distance_steps_and_the_alignment(parts):
     with pytest.raises(ValueError, match="smoothing_frames=5 is not streamed"):
         Localiser(backbone=backbone, pca=pca, bank=bank, reference=reference, verifier=CoarseToFine(),
                   speed_search=SpeedSearch(smoothing_frames=5))
+
+
+@pytest.mark.parametrize("speed", [0.6, 1.0, 1.7])
+def test_running_window_sums_equal_the_windows_summed_anew(speed):
+    """A hypothesis's window sums kept step by step (one row in, one out) are the diagonal sums
+    of the rows its window shows, at every step; a hypothesis left behind for more than a window
+    sums anew, and one whose rows have left the history gets None."""
+    from mspr_torch.matching.single_scale import diagonal_sums
+    from mspr_torch.online.speed import PseudoDistance, StreamingSpeedSearch, _Hypothesis
+
+    g = torch.Generator().manual_seed(3)
+    hist, n_ref, size = 64, 40, 6
+    rows = torch.rand(2, hist, n_ref, generator=g)  # frame f at row f % hist
+    stream = StreamingSpeedSearch(SpeedSearch(stationary_ratio=0), CoarseToFine(), [size, 12],
+                                  torch.rand(n_ref, 3, generator=g), hist)
+    hyp = _Hypothesis(PseudoDistance(), lambda f: speed)
+    checked = 0
+    for f in range(120):
+        hyp.distance.append(f * speed)
+        k = hyp.distance.step_of(f)
+        if k < size - 1 or f in range(50, 60):  # frames 50..59: not verified (left behind)
+            continue
+        got = stream._window_sums(hyp, size, k, rows, f)
+        shown = hyp.distance.shown(k - size + 1, k)
+        if f - int(shown[0]) >= hist:
+            assert got is None
+            continue
+        want = diagonal_sums(rows[:, torch.as_tensor(shown % hist)].double())
+        torch.testing.assert_close(got, want, rtol=1e-12, atol=1e-12)
+        checked += 1
+    assert checked > 80
+    old = _Hypothesis(PseudoDistance(), lambda f: 1.0)
+    for f in range(hist + size):
+        old.distance.append(float(f))
+    assert stream._window_sums(old, size, size - 1, rows, hist + size) is None  # its rows are gone
