@@ -266,7 +266,8 @@ class ScaleMatch:
 
     Attributes:
         size: S frames.
-        match: per query frame (Q,): aligned reference frame and its window's cost.
+        match: per query frame (Q,): aligned reference frame and its window's cost (None
+            where the verifier was asked not to build it, ``CoarseToFine(scale_frames=False)``).
         window_start: (K,) long, query start frame of each window.
         ref_start: (K,) long, best reference start frame (-1 where no hypothesis).
         cost: (K,) window cost at ``ref_start`` (+inf where no hypothesis).
@@ -275,7 +276,7 @@ class ScaleMatch:
     """
 
     size: int
-    match: Match
+    match: Match | None
     window_start: torch.Tensor
     ref_start: torch.Tensor
     cost: torch.Tensor

@@ -371,7 +371,7 @@ class Localiser:
             return StepResult(t, None, float("inf"), False, -1, (), (), None)
         end = slot + self.history + 1  # one past the newest row's upper copy
         scales = [ScaleDistances(s, rows[:, end - n : end]) for s, rows in fits]
-        result = self.verifier(scales, hierarchy_sizes=self.sizes, last_window_only=True)
+        result = self.verifier(scales, hierarchy_sizes=self.sizes, last_window_only=True, scale_frames=False)
         return self._result(t, int(result.match.index[-1]), float(result.match.cost[-1]), result, 1.0)
 
     def _result(self, t: int, index: int, cost: float, result: MultiScaleMatch | None, speed: float) -> StepResult:

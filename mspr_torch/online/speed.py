@@ -315,7 +315,7 @@ class StreamingSpeedSearch:
                 continue
             sums = None if trimmed else self._window_sums(hyp, s, k, r, f)
             scales.append(ScaleDistances(s, r, slots) if sums is None else ScaleWindowSums(s, sums, n, r.dtype))
-        result = self.verifier(scales, hierarchy_sizes=self.sizes, last_window_only=True,
+        result = self.verifier(scales, hierarchy_sizes=self.sizes, last_window_only=True, scale_frames=False,
                                max_scales=torch.full((n,), cap, dtype=torch.long, device=dev),
                                scale_limit=torch.full((n,), limit, dtype=torch.long, device=dev))
         index, cost = int(result.match.index[-1]), float(result.match.cost[-1])

@@ -209,6 +209,7 @@ class CoarseToFine(nn.Module):
         scale_limit: torch.Tensor | None = None,
         last_window_only: bool = False,
         alternative_limit: int | None = None,
+        scale_frames: bool = True,
     ) -> MultiScaleMatch:
         """Verify the smallest scale's hypotheses with the coarser scales.
 
@@ -235,6 +236,9 @@ class CoarseToFine(nn.Module):
                 ``scale_limit`` = L would (from the same window costs, so only the rule
                 runs twice), kept in the result's ``alternative`` for
                 :meth:`with_scale_limit`; not with ``scale_limit`` or ``last_window_only``.
+            scale_frames: False leaves each per-scale hypothesis's ``match`` (its answers per
+                query frame) None: a caller that reads only the windows' hypotheses (the
+                streaming localiser, one window per call) saves the work.
 
         Returns:
             MultiScaleMatch (final Match over the Q query frames, per-scale hypotheses).
@@ -278,7 +282,6 @@ class CoarseToFine(nn.Module):
             if not (isinstance(alternative_limit, int) and 1 <= alternative_limit < len(full_sizes)):
                 raise ValueError(f"alternative_limit must be an int in 1..{len(full_sizes) - 1} (fewer than "
                                  f"the hierarchy's {len(full_sizes)} scales), got {alternative_limit!r}")
-        n_win = anchors.numel()
         full = self._empty_answers(len(scales), n_avail, dtype)
         limited = alt_n_full = None
         if alternative_limit is not None:
@@ -303,7 +306,7 @@ class CoarseToFine(nn.Module):
                 if alt is not None:  # as the L smallest scales would answer them
                     n_alt, alt_sizes = alt
                     self._combine(limited, win, rows[:n_alt], hyp[:n_alt], sizes, sub_alpha, alt_sizes)
-        match, per_scale = self._finish(full, starts1, anchors, alpha, scales, n_q, n_r)
+        match, per_scale = self._finish(full, starts1, anchors, alpha, scales, n_q, n_r, scale_frames)
         alternative = None
         if limited is not None:
             alternative = LimitedAlternative(alternative_limit, full_sizes, full, limited, anchors, starts1, n_q, n_r)
@@ -431,8 +434,10 @@ class CoarseToFine(nn.Module):
         scales: Sequence[ScaleEmbeddings | ScaleDistances],
         n_q: int,
         n_r: int,
+        scale_frames: bool = True,
     ) -> tuple[Match, tuple[ScaleMatch, ...]]:
-        """The final Match over the query frames and each scale's hypotheses, from every window's answer."""
+        """The final Match over the query frames and each scale's hypotheses, from every window's answer
+        (``scale_frames``: with each scale's Match over the query frames, else None)."""
         mt = self.matcher
         final_cost = self.rule.finalise(answers.cost, answers.n_scales, self.hierarchy)
         final_start = torch.where(torch.isfinite(final_cost), answers.start, -1)
@@ -442,6 +447,6 @@ class CoarseToFine(nn.Module):
         for si, (s, a) in enumerate(zip(scales, alpha)):
             ws = anchors - a
             hs, hc, hh = answers.hyp_start[si], answers.hyp_cost[si], answers.hyp_head[si]
-            m_s = mt.frame_match(ws, hs, hc, ones, s.size, n_q, n_r)
+            m_s = mt.frame_match(ws, hs, hc, ones, s.size, n_q, n_r) if scale_frames else None
             per_scale.append(ScaleMatch(s.size, m_s, ws, hs, hc, hh, ones.to(hc.dtype)))
         return match, tuple(per_scale)

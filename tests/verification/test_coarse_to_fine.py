@@ -562,3 +562,17 @@ def test_alternative_limit_errors():
         ver.with_scale_limit(once, emb, torch.ones_like(limit))
     with pytest.raises(ValueError, match="scale_limit must be"):
         ver.with_scale_limit(once, emb, limit[:-1])
+
+
+def test_scale_frames_false_keeps_every_answer_and_hypothesis():
+    """Without the per-scale frame matches the answers and each scale's window hypotheses are the same."""
+    query, ref = small_problem(seed=14, n=40)
+    emb = [ScaleEmbeddings(s, query, ref) for s in (3, 6, 12)]
+    ver = verifier(mode="fused", partial=True)
+    for last in (False, True):
+        full, lean = ver(emb, last_window_only=last), ver(emb, last_window_only=last, scale_frames=False)
+        assert torch.equal(full.match.index, lean.match.index) and torch.equal(full.match.cost, lean.match.cost)
+        for a, b in zip(full.per_scale, lean.per_scale):
+            assert b.match is None and a.match is not None
+            assert torch.equal(a.ref_start, b.ref_start) and torch.equal(a.cost, b.cost)
+            assert torch.equal(a.head, b.head) and torch.equal(a.window_start, b.window_start)
