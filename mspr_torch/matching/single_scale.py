@@ -666,26 +666,6 @@ class SequenceMatcher(nn.Module):
         out = (ref_start + off.long()).clamp(0, n_ref - 1)
         return torch.where(ref_start >= 0, out, ref_start)
 
-    def _one_window_match(
-        self, window_start: torch.Tensor, ref_start: torch.Tensor, cost: torch.Tensor, speed: torch.Tensor,
-        size: int, n_query: int, n_ref: int,
-    ) -> Match:
-        """:meth:`frame_match` of a single window (K = 1): the same Match, in a few operations."""
-        _check_stride(self.stride, size)
-        before = self.stride - 1 if self.anchor == "end" else self.stride // 2
-        frames = window_start + anchor_offset(size, self.anchor) - before + torch.arange(self.stride, device=window_start.device)
-        n = frames.numel()
-        v = speed.double().expand(n)
-        index = self.aligned_frames(window_start.expand(n), ref_start.expand(n), v, frames, n_ref)
-        c = cost.expand(n)
-        index = torch.where(torch.isfinite(c), index, -1)
-        out_index = torch.full((n_query,), -1, dtype=torch.long, device=frames.device)
-        out_cost = torch.full((n_query,), float("inf"), dtype=cost.dtype, device=frames.device)
-        out_speed = torch.full((n_query,), float("nan"), dtype=torch.float64, device=frames.device)
-        out_index[frames], out_cost[frames] = index, c
-        out_speed[frames] = torch.where(index >= 0, v, torch.full_like(v, float("nan")))
-        return Match(out_index, out_cost, None, out_speed)
-
     # ----------------------------------------------------------------- forward
     def forward(self, scale: ScaleEmbeddings) -> ScaleMatch:
         """Single-scale recognition.
@@ -785,8 +765,6 @@ class SequenceMatcher(nn.Module):
             Match over Q query frames (-1 / +inf for frames no window serves).
         """
         dev = window_start.device
-        if window_start.numel() == 1 and ranked_start is None:  # the streaming localiser's one window
-            return self._one_window_match(window_start, ref_start, cost, speed, size, n_query, n_ref)
         owner = served_frames(window_start, size, self.stride, self.anchor, n_query)  # (Q,)
         served = owner >= 0
         frames = torch.arange(n_query, device=dev)

@@ -283,10 +283,9 @@ class CoarseToFine(nn.Module):
                 raise ValueError(f"alternative_limit must be an int in 1..{len(full_sizes) - 1} (fewer than "
                                  f"the hierarchy's {len(full_sizes)} scales), got {alternative_limit!r}")
         full = self._empty_answers(len(scales), n_avail, dtype)
-        limited = alt_n_full = None
-        if alternative_limit is not None:
-            alt_n_full = n_full.clamp(max=alternative_limit)
-            limited = self._empty_answers(len(scales), torch.minimum(n_avail, alt_n_full), dtype)
+        limited = None
+        if alternative_limit is not None:  # every window's hierarchy is the whole one: L as the alternative
+            limited = self._empty_answers(len(scales), n_avail.clamp(max=alternative_limit), dtype)
         per_chunk = mt.windows_per_chunk()
         buffers = WorkBuffers()  # one pair for every chunk of every scale
         for todo, n_sc, group_sizes, alt in self._groups(n_avail, n_full, alternative_limit, full_sizes,
@@ -377,8 +376,8 @@ class CoarseToFine(nn.Module):
         where only the alternative wants them, (scales, hierarchy) of the alternative or None).
 
         A window of hierarchy g with C' scales available is verified when C' is one of the
-        policy's ``scale_counts(g)``; as the alternative, with min(C', L) scales of a
-        hierarchy of min(g, L).
+        policy's ``scale_counts(g)``; as the alternative (only where g is the whole
+        hierarchy), with min(C', L) scales of a hierarchy of L.
         """
         def verified(n_sc: torch.Tensor, g: torch.Tensor) -> torch.Tensor:
             ok = torch.zeros_like(n_sc, dtype=torch.bool)
@@ -392,9 +391,8 @@ class CoarseToFine(nn.Module):
         if limit is None:
             alt_sc = torch.zeros_like(n_avail)
         else:
-            alt_n_full = n_full.clamp(max=limit)
-            alt_sc = torch.minimum(n_avail, alt_n_full)
-            alt_sc = torch.where(verified(alt_sc, alt_n_full), alt_sc, 0)
+            alt_sc = n_avail.clamp(max=limit)
+            alt_sc = torch.where(verified(alt_sc, torch.full_like(n_full, limit)), alt_sc, 0)
         # scales computed: the window's own C' (where verified), else only the alternative's
         n_sc = torch.where(own, n_avail, alt_sc)
         groups = []
@@ -402,7 +400,7 @@ class CoarseToFine(nn.Module):
             if c == 0:
                 continue
             todo = torch.nonzero((key_own == g) & (n_sc == c) & (alt_sc == a)).squeeze(1)
-            alt = None if a == 0 else (a, full_sizes[:limit])  # n_full is the whole hierarchy here
+            alt = None if a == 0 else (a, full_sizes[:limit])
             groups.append((todo, c, full_sizes[:g] if g else None, alt))
         return groups
 

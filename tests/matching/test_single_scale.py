@@ -353,23 +353,3 @@ def test_copy_rows_writes_the_selected_rows_into_a_strided_buffer():
     ScaleDistances(2, d).copy_rows(4, 9, buf[:, :5, :9])
     assert torch.equal(buf[:, :5, :9], d[:, 4:9])
 
-
-@pytest.mark.parametrize("anchor", ["end", "center"])
-@pytest.mark.parametrize("stride", [1, 3, 6])
-def test_frame_match_of_one_window_equals_the_general_path(anchor, stride):
-    """The single-window shortcut (the streaming localiser's) gives frame_match's Match exactly."""
-    mt = SequenceMatcher(anchor=anchor, stride=stride)
-    cases = [(7, 30, 2.5, 1.0), (0, 0, 0.1, 1.3), (11, 95, 3.0, 0.7), (4, -1, float("inf"), 1.0),
-             (2, 40, float("inf"), 1.0), (9, 98, -1.0, 1.9)]
-    for w, r, c, v in cases:
-        args = (torch.tensor([w]), torch.tensor([r]), torch.tensor([c]), torch.tensor([v], dtype=torch.float64),
-                6, 24, 100)
-        fast = mt.frame_match(*args)
-        starts = torch.tensor([w, w])  # two copies of the window: the general path, the same frames served
-        ref2, cost2 = torch.tensor([r, r]), torch.tensor([c, c])
-        general = mt.frame_match(starts, ref2, cost2, torch.tensor([v, v], dtype=torch.float64), 6, 24, 100)
-        assert torch.equal(fast.index, general.index)
-        assert torch.equal(fast.cost, general.cost)
-        assert torch.equal(fast.speed.isnan(), general.speed.isnan())
-        assert torch.equal(fast.speed[~fast.speed.isnan()], general.speed[~general.speed.isnan()])
-        assert fast.ranked is None and int((fast.index >= 0).sum()) <= stride
