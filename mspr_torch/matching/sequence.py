@@ -2,17 +2,19 @@
 
 ``sequence_cost(dist, S)[q, p] = sum_{t<S} dist[q + t, p + t]`` is the cost of
 matching the query window starting at frame q with the reference window starting
-at frame p. It is computed in O(Q R) whatever S, without prefix-sum differences:
-the query rows are cut into blocks of S rows, and along every diagonal each block
-gets its suffix sums (from a row down to the block's last row) and its prefix sums
-(from the block's first row down to a row). A window of S rows starts in one block
-and ends in the next, so ``window = suffix(start) + prefix(start + S - 1)`` (the
-suffix alone when the window starts on a block boundary). Both sweeps are S - 1
-vectorised adds, each over one row position of every block at once; no term is
-ever subtracted, so in float32 the absolute error of a window is at most about
-``(S - 1) * eps * sum_t |dist[q + t, p + t]|`` (a relative error below S * eps for
-distances >= 0), whatever the route length, the chunking or the device. Rows are
-processed in chunks of about ``chunk_rows`` output rows to bound memory.
+at frame p. It is computed in O(Q R log S), without prefix-sum differences, by
+doubling: with S = a 2^k (a odd), the windows of a rows are summed first, then each
+doubling adds two windows of L rows that follow one another on the diagonal,
+``W_2L[q, p] = W_L[q, p] + W_L[q + L, p + L]``. Each doubling is one vectorised add
+over the whole chunk, so S = 96 (a = 3) costs 2 + 5 passes over the rows. An odd a > 3
+is summed by blocks: the query rows are cut into blocks of a rows, and along every
+diagonal each block gets its suffix sums (from a row down to the block's last row)
+and its prefix sums (from the block's first row down to a row); a window of a rows
+starts in one block and ends in the next, so ``window = suffix(start) + prefix(start +
+a - 1)``. No term is ever subtracted, so in float32 the absolute error of a window is
+at most about ``(S - 1) * eps * sum_t |dist[q + t, p + t]|`` (a relative error below
+S * eps for distances >= 0), whatever the route length, the chunking or the device.
+Rows are processed in chunks of about ``chunk_rows`` output rows to bound memory.
 
 :func:`sequence_cost_speeds` sums along lines of other slopes (SeqSLAM-style
 velocities) for traverses driven at different speeds.
@@ -64,27 +66,31 @@ def block_rows(n_out: int, length: int) -> int:
     return -(-(n_out + length - 1) // length) * length
 
 
-def window_sums_(x: torch.Tensor, work: torch.Tensor, length: int, n_out: int) -> torch.Tensor:
-    """Diagonal window sums of a chunk, in place.
+def doubling_split(length: int) -> tuple[int, int]:
+    """S = a * 2^k with a odd: the base windows of a rows, then k doublings.
 
-    Args:
-        x: (N, n, W) frame distances of n = ``block_rows(n_out, S)`` consecutive query
-            rows (rows past ``n_out + S - 1`` must be finite, e.g. 0); overwritten.
-        work: (N, n, W) scratch of the same shape and dtype (any content).
-        length: S.
-        n_out: output rows.
-
-    Returns:
-        (N, n_out, W - S + 1) view of ``x`` with ``out[:, q, p] = sum_t x[:, q + t, p + t]``.
+    A doubling is one pass over the chunk whatever S, where summing a window by blocks
+    costs 3 passes and about 2 S small operations (their overhead dominates at S = 96):
+    S = 96 is summed as a = 3 and 5 doublings.
     """
-    n_batch, n, width = x.shape
+    k = (length & -length).bit_length() - 1  # the power of two in S
+    return length >> k, k
+
+
+def sums_in_work(length: int) -> bool:
+    """Whether :func:`window_sums_` leaves the sums of S rows in ``work`` (else in ``x``)."""
+    base, doublings = doubling_split(length)
+    return ((1 < base <= 3) + doublings) % 2 == 1
+
+
+def _block_sums_(x: torch.Tensor, work: torch.Tensor, length: int, n_out: int) -> None:
+    """Window sums of ``length`` rows by suffix + prefix sums within blocks, in place in x."""
+    n_batch, _, width = x.shape
     p_out = width - length + 1
-    if length == 1:
-        return x[:, :n_out]
-    nb = n // length
+    nb = -(-(n_out + length - 1) // length)  # blocks holding the rows the windows cover
     nbo = -(-n_out // length)  # blocks holding output rows (suffixes needed)
-    x4 = x.view(n_batch, nb, length, width)  # [N, n, W] -> [N, blocks, S, W]
-    w4 = work.view(n_batch, nb, length, width)
+    x4 = x[:, : nb * length].view(n_batch, nb, length, width)  # [N, n, W] -> [N, blocks, S, W]
+    w4 = work[:, : nb * length].view(n_batch, nb, length, width)
     # Prefix sums down each diagonal within blocks 1.. (block 0's are never used).
     # Column 0 of rows j >= 1 only feeds entries that no window reads; keep it finite.
     w4[:, 1:, :, 0] = x4[:, 1:, :, 0]
@@ -99,7 +105,48 @@ def window_sums_(x: torch.Tensor, work: torch.Tensor, length: int, n_out: int) -
     # of block k + 1, S - 1 columns further right.
     nadd = min(nbo, nb - 1)
     x4[:, :nadd, 1:, :p_out] += w4[:, 1 : nadd + 1, : length - 1, length - 1 :]
-    return x[:, :n_out, :p_out]
+
+
+def window_sums_(x: torch.Tensor, work: torch.Tensor, length: int, n_out: int) -> torch.Tensor:
+    """Diagonal window sums of a chunk, in the two buffers.
+
+    With S = a 2^k (:func:`doubling_split`), the windows of a rows are summed first
+    (term by term for a <= 3, else by blocks), then each doubling adds two windows of
+    L rows, L rows and columns apart: ``W_2L[q, p] = W_L[q, p] + W_L[q + L, p + L]``.
+    Sums of sums, nothing subtracted; the doublings alternate between the buffers.
+
+    Args:
+        x: (N, n, W) frame distances of n = ``block_rows(n_out, S)`` consecutive query
+            rows (rows past ``n_out + S - 1`` must be finite, e.g. 0); overwritten.
+        work: (N, n, W) scratch of the same shape and dtype (any content); overwritten.
+        length: S.
+        n_out: output rows.
+
+    Returns:
+        (N, n_out, W) view of ``x`` or of ``work``, whose first W - S + 1 columns hold
+        ``out[:, q, p] = sum_t x[:, q + t, p + t]`` (the other columns: scratch).
+    """
+    width = x.shape[2]
+    base, doublings = doubling_split(length)
+    rows = n_out + length - base  # windows of the base length that the doublings read
+    src, dst = x, work
+    if 1 < base <= 3:  # a - 1 passes term by term, no more than the blocks' 3
+        cols = width - base + 1
+        torch.add(x[:, :rows, :cols], x[:, 1 : rows + 1, 1 : cols + 1], out=work[:, :rows, :cols])
+        for t in range(2, base):
+            work[:, :rows, :cols] += x[:, t : t + rows, t : t + cols]
+        src, dst = work, x
+    elif base > 1:
+        # every row a base block needs lies in x: ceil((rows + a - 1) / a) a <= n
+        _block_sums_(x, work, base, rows)
+    win = base
+    for _ in range(doublings):
+        rows -= win
+        cols = width - 2 * win + 1
+        torch.add(src[:, :rows, :cols], src[:, win : win + rows, win : win + cols], out=dst[:, :rows, :cols])
+        src, dst = dst, src
+        win *= 2
+    return src[:, :n_out]
 
 
 def sequence_cost(
@@ -139,7 +186,7 @@ def sequence_cost(
         u = buf[:, :n]
         u[:, :have] = x[:, q0 : q0 + have]
         u[:, have:] = 0
-        out[:, q0 : q0 + b] = window_sums_(u, work[:, :n], length, b)
+        out[:, q0 : q0 + b] = window_sums_(u, work[:, :n], length, b)[..., :r_out]
     return out.reshape(*lead, q_out, r_out)
 
 

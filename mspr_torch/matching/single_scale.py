@@ -19,7 +19,8 @@ a stride) get no answer: index -1, cost +inf (they count as missed).
 Everything is computed in chunks of query windows: the distance rows a chunk needs
 (chunk + S - 1 rows, all heads; one matrix product per head written straight into a
 reused work buffer), their sequence costs (:func:`~mspr_torch.matching.sequence.
-window_sums_`, in place) and argmins, then discarded, so a 10,000 x 10,000 route
+window_sums_`, in the two buffers, one head at a time while its rows are in
+the cache) and argmins, then discarded, so a 10,000 x 10,000 route
 with two dozen heads never holds all heads' full matrices at once. The argmin over
 reference starts and heads never materialises a (Q, R) index map: the minimum of each
 group of ``GROUP`` starts is taken per head and over heads (plain vectorised
@@ -50,6 +51,7 @@ from mspr_torch.matching.sequence import (
     accumulation_dtype,
     block_rows,
     sequence_cost_speeds,
+    sums_in_work,
     window_sums_,
 )
 
@@ -69,7 +71,6 @@ class WorkBuffers:
     def __init__(self) -> None:
         self.buf: torch.Tensor | None = None
         self.work: torch.Tensor | None = None
-        self.view: torch.Tensor | None = None  # the buffer view handed out last
 
     def get(
         self, n_batch: int, rows: int, width: int, dtype: torch.dtype, device: torch.device
@@ -85,8 +86,7 @@ class WorkBuffers:
         ):
             self.buf = torch.empty(n_batch, rows, width, dtype=dtype, device=device)
             self.work = torch.empty_like(self.buf)
-        self.view = self.buf[:, :rows, :width]
-        return self.view, self.work[:, :rows, :width]
+        return self.buf[:, :rows, :width], self.work[:, :rows, :width]
 
 
 @dataclass(frozen=True)
@@ -187,17 +187,23 @@ class ScaleDistances:
             return self.dist[:, rows]
         return self.dist[:, self.frames[rows].to(self.dist.device)]
 
-    def copy_rows(self, lo: int, hi: int, out: torch.Tensor) -> None:
-        """Write the distances of query steps lo .. hi - 1 into ``out`` (M, hi - lo, R), any strides."""
+    def copy_rows(self, lo: int, hi: int, out: torch.Tensor, head: int | None = None) -> None:
+        """Write the distances of query steps lo .. hi - 1 into ``out``, any strides.
+
+        Args:
+            lo, hi: query steps. out: (M, hi - lo, R), or (1, hi - lo, R) for one head.
+            head: the one head to copy, or None for all M.
+        """
+        dist = self.dist if head is None else self.dist[head : head + 1]
         if self.frames is None:
-            out.copy_(self.dist[:, lo:hi])
+            out.copy_(dist[:, lo:hi])
             return
-        idx = self.frames[lo:hi].to(self.dist.device)
-        if out.dtype != self.dist.dtype:
-            out.copy_(self.dist[:, idx])
+        idx = self.frames[lo:hi].to(dist.device)
+        if out.dtype != dist.dtype:
+            out.copy_(dist[:, idx])
             return
-        for h in range(self.dist.shape[0]):  # straight into the (strided) buffer, no temporary
-            torch.index_select(self.dist[h], 0, idx, out=out[h])
+        for h in range(dist.shape[0]):  # straight into the (strided) buffer, no temporary
+            torch.index_select(dist[h], 0, idx, out=out[h])
 
     @property
     def n_query(self) -> int:
@@ -488,7 +494,8 @@ class SequenceMatcher(nn.Module):
             width: buffer row length >= R (room for padding after the P starts).
 
         Returns:
-            (M, n_out, P) view of ``ws``'s buffer (row stride ``width``), P = R - S + 1.
+            (M, n_out, width) view of one of ``ws``'s buffers: the costs in its first
+            P = R - S + 1 columns, scratch after them.
         """
         size, n_r = scale.size, scale.n_ref
         have = n_out + size - 1  # query rows the windows cover
@@ -496,12 +503,15 @@ class SequenceMatcher(nn.Module):
         acc = accumulation_dtype(scale.dtype)
         buf, work = ws.get(scale.n_heads, n, width, acc, scale.device)
         u = buf[:, :, :n_r]  # [M, n, R], row stride = width
-        if isinstance(scale, ScaleDistances):
-            scale.copy_rows(w0, w0 + have, u[:, :have])
-        else:
+        w = work[:, :, :n_r]
+        if not isinstance(scale, ScaleDistances):
             u[:, :have] = self.frame_distances(scale, scale.query[:, w0 : w0 + have], ref_aug)
         u[:, have:] = 0
-        return window_sums_(u, work[:, :, :n_r], size, n_out)
+        for h in range(scale.n_heads):  # one head's rows at a time stay in the cache
+            if isinstance(scale, ScaleDistances):
+                scale.copy_rows(w0, w0 + have, u[h : h + 1, :have], head=h)
+            window_sums_(u[h : h + 1], w[h : h + 1], size, n_out)
+        return (work if sums_in_work(size) else buf)[:, :n_out]
 
     def frame_distances(
         self, scale: ScaleEmbeddings, query: torch.Tensor, ref_aug: torch.Tensor | None = None
@@ -630,7 +640,7 @@ class SequenceMatcher(nn.Module):
         seq = self._chunk_sums(
             scale, w0, w1 - w0 + 1, WorkBuffers() if buffers is None else buffers,
             self._ref_aug(scale), scale.n_ref,
-        )  # [M, n - S + 1, P], a view of a work buffer (the caller's until its next call)
+        )[:, :, : scale.n_ref - size + 1]  # [M, n - S + 1, P], a view of a work buffer (the caller's until its next call)
         if not every:
             seq = seq[:, rows]  # [M, k, P]
         if normalise_windows:
@@ -730,8 +740,7 @@ class SequenceMatcher(nn.Module):
             k = min(per_chunk, n_win - c0)
             w0 = c0 * self.stride  # starts are 0, stride, 2 stride, ...
             n_out = (k - 1) * self.stride + 1
-            self._chunk_sums(scale, w0, n_out, ws, ref_aug, width)
-            rows = ws.view[:, : n_out : self.stride]  # [M, k, width] (a view)
+            rows = self._chunk_sums(scale, w0, n_out, ws, ref_aug, width)[:, :: self.stride]  # [M, k, width]
             rows[:, :, n_p : n_groups * GROUP] = float("inf")
             grouped = rows[:, :, : n_groups * GROUP].unflatten(2, (n_groups, GROUP))  # [M,k,g,G]
             vals, idx, head = _smallest_starts(grouped, rows[:, :, :n_p], top)

@@ -35,7 +35,8 @@ def test_equals_double_loop_float64(q, r, length, chunk):
     torch.testing.assert_close(got, loop_sequence_cost(dist, length), rtol=0, atol=1e-12)
 
 
-@pytest.mark.parametrize("length", [1, 2, 3, 5, 17, 64, 97, 133, 200])
+# 3 * 2^k (term by term, then doublings), odd (blocks), 2^k, 25 * 8 (blocks, then doublings)
+@pytest.mark.parametrize("length", [1, 2, 3, 5, 6, 12, 17, 24, 48, 64, 96, 97, 133, 200])
 @pytest.mark.parametrize("chunk", [1, 64, 512])
 def test_lengths_up_to_200_non_square(length, chunk):
     g = torch.Generator().manual_seed(length)
