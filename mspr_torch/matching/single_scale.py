@@ -484,6 +484,7 @@ class SequenceMatcher(nn.Module):
         ws: WorkBuffers,
         ref_aug: torch.Tensor | None,
         width: int,
+        normalise: bool = False,
     ) -> torch.Tensor:
         """Equal-speed sequence costs of the windows starting at w0 .. w0 + n_out - 1.
 
@@ -492,6 +493,8 @@ class SequenceMatcher(nn.Module):
             ws: work buffers. ref_aug: (M, R, E + 2) augmented references (plain
                 distances) or None (normalised distances via :meth:`distance_rows`).
             width: buffer row length >= R (room for padding after the P starts).
+            normalise: z-score each window's costs over its P starts (:func:`zscore_rows`),
+                head by head while its sums are in the cache.
 
         Returns:
             (M, n_out, width) view of one of ``ws``'s buffers: the costs in its first
@@ -510,7 +513,10 @@ class SequenceMatcher(nn.Module):
         for h in range(scale.n_heads):  # one head's rows at a time stay in the cache
             if isinstance(scale, ScaleDistances):
                 scale.copy_rows(w0, w0 + have, u[h : h + 1, :have], head=h)
-            window_sums_(u[h : h + 1], w[h : h + 1], size, n_out)
+            sums = window_sums_(u[h : h + 1], w[h : h + 1], size, n_out)
+            if normalise:
+                costs = sums[:, :, : n_r - size + 1]
+                zscore_rows(costs, out=costs)
         return (work if sums_in_work(size) else buf)[:, :n_out]
 
     def frame_distances(
@@ -639,12 +645,12 @@ class SequenceMatcher(nn.Module):
         # contiguous rows are never more work than per-window blocks.
         seq = self._chunk_sums(
             scale, w0, w1 - w0 + 1, WorkBuffers() if buffers is None else buffers,
-            self._ref_aug(scale), scale.n_ref,
+            self._ref_aug(scale), scale.n_ref, normalise=normalise_windows and every,
         )[:, :, : scale.n_ref - size + 1]  # [M, n - S + 1, P], a view of a work buffer (the caller's until its next call)
         if not every:
             seq = seq[:, rows]  # [M, k, P]
-        if normalise_windows:
-            seq = zscore_rows(seq, out=seq)
+            if normalise_windows:
+                seq = zscore_rows(seq, out=seq)
         return seq, scale.dtype
 
     def windows_per_chunk(self) -> int:

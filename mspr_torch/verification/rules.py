@@ -19,6 +19,8 @@ admits fine starts in [P_c - m, P_c + S_c - S_1 + m], m = ``fine_margin``.
 
 from __future__ import annotations
 
+import math
+
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import ClassVar
@@ -112,6 +114,25 @@ class CombinationRule:
         lo = hyp[1:] - m  # [C, k]
         hi = hyp[1:] + torch.tensor([s - s1 + m for s in sizes[1:]], device=hyp.device)[:, None]
         return (p1[None, None] >= lo[..., None]) & (p1[None, None] <= hi[..., None])  # [C, k, P1]
+
+    def candidate_union(self, n_starts: int, hyp: torch.Tensor, sizes: Sequence[int]) -> torch.Tensor:
+        """The fine starts any coarse scale admits: ``candidate_ranges(...).any(0)``.
+
+        Each range is an interval of starts, so the union is read off one running count
+        of the ranges opened minus those closed, never building the (C' - 1, k, P_1) masks.
+
+        Returns:
+            (k, P_1) bool.
+        """
+        m, s1 = self.fine_margin, sizes[0]
+        lo = hyp[1:] - m  # [C, k] first start admitted
+        hi = hyp[1:] + torch.tensor([s - s1 + m + 1 for s in sizes[1:]], device=hyp.device)[:, None]  # past the last
+        lo, hi = lo.clamp(0, n_starts), hi.clamp(0, n_starts)
+        opened = (hi > lo).to(torch.int32)  # empty ranges open nothing
+        count = torch.zeros(hyp.shape[1], n_starts + 1, dtype=torch.int32, device=hyp.device)
+        count.scatter_add_(1, lo.t(), opened.t())
+        count.scatter_add_(1, hi.t(), -opened.t())
+        return count.cumsum(1, dtype=torch.int32)[:, :n_starts] > 0
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}(fine_margin={self.fine_margin})"
@@ -224,8 +245,7 @@ class FusedRule(CombinationRule):
         weights = self.weights(chunk.sizes)
         fused = fused_scores(chunk.rows, chunk.alpha, weights)  # [k, P1]
         if self.restrict:
-            in_range = self.candidate_ranges(fused.shape[1], chunk.hyp, chunk.sizes)
-            fused = torch.where(in_range.any(0), fused, torch.full_like(fused, float("inf")))
+            fused.masked_fill_(~self.candidate_union(fused.shape[1], chunk.hyp, chunk.sizes), float("inf"))
         best, arg = fused.min(dim=1)
         if self.position_frames:
             arg, best = self._placed_by_short_windows(fused, best, arg, chunk, weights)
@@ -328,13 +348,14 @@ def fused_scores(rows: list[torch.Tensor], alpha: Sequence[int], weights: Sequen
     n_p1 = fine.shape[1]
     for row, a, wt in zip(rows[1:], alpha[1:], weights[1:]):
         shift = alpha[0] - a  # coarse start = fine start + shift (shift <= 0)
-        aligned = torch.full_like(fine, float("inf"))
-        # fine start p -> coarse start p + shift, valid in 0..P_c - 1
+        # fine start p -> coarse start p + shift, valid in 0..P_c - 1; outside, the
+        # coarse cost is +inf (wt * inf added, as a scalar)
         p_lo = max(0, -shift)
-        p_hi = min(n_p1, row.shape[1] - shift)
+        p_hi = max(p_lo, min(n_p1, row.shape[1] - shift))
         if p_hi > p_lo:
-            aligned[:, p_lo:p_hi] = row[:, p_lo + shift : p_hi + shift]
-        total = total + wt * aligned
+            total[:, p_lo:p_hi] += row[:, p_lo + shift : p_hi + shift] * wt
+        total[:, :p_lo] += wt * math.inf
+        total[:, p_hi:] += wt * math.inf
     return total
 
 
