@@ -160,6 +160,9 @@ class StreamingSpeedSearch:
         self._pending = 0  # frames before the first estimate (their profile is the first one)
         self._candidates = [_Hypothesis(PseudoDistance(), self._candidate_speed(f)) for f in self.factors]
         self._warned = False
+        # per scale (M, H, R) float64 copies of the distance rows, frame g at row g % H: the
+        # running window sums read each row under every hypothesis, converted once here
+        self._rows64: list[torch.Tensor] | None = None
 
     def _held_speed(self, v: float):
         return lambda f: 0.0 if self.held[f] else v
@@ -178,6 +181,7 @@ class StreamingSpeedSearch:
         """
         f = self.frame
         self.frame += 1
+        self._mirror_rows(f, rows)
         held = self._held_now(f, raw)
         self.held.append(held)
         self.any_held = self.any_held or held
@@ -204,6 +208,15 @@ class StreamingSpeedSearch:
                 stage, _ = self._stage(self._held_grid if self.any_held else self._grid, f, rows, limited=True)
             answer = _best([answer, stage])
         return answer
+
+    def _mirror_rows(self, f: int, rows: Sequence[torch.Tensor]) -> None:
+        """Copy frame f's distance row of every scale into the float64 rows."""
+        hist, slot = self.history, f % self.history
+        if self._rows64 is None:
+            self._rows64 = [torch.zeros(r.shape[0], hist, r.shape[2], dtype=torch.float64, device=r.device)
+                            for r in rows]
+        for m, r in zip(self._rows64, rows):
+            m[:, slot] = r[:, slot]
 
     def _changing(self, f: int) -> bool:
         """speed_changing at frame f: the profile's range over the last frames exceeds the ratio."""
@@ -271,7 +284,8 @@ class StreamingSpeedSearch:
     ) -> tuple[StreamAnswer, list[Match]]:
         """Every hypothesis's answer at frame f, and the most confident (``limited``: with the
         short windows only where the speed changes)."""
-        answers = [self._verify(h, f, hyps, rows, limited) for h in hyps]
+        caps: dict[int, int] = {}  # the stage's common scales at each last frame shown
+        answers = [self._verify(h, f, hyps, rows, limited, caps) for h in hyps]
         matches = [_as_match(a) for a in answers]
         return answers[int(best_per_frame(matches)[1][0])], matches
 
@@ -280,7 +294,8 @@ class StreamingSpeedSearch:
         return min(sum(1 for s in self.sizes if h.distance.step_of(frame) - (s - 1) >= 0) for h in hyps)
 
     def _verify(
-        self, hyp: _Hypothesis, f: int, stage: list[_Hypothesis], rows: Sequence[torch.Tensor], limited: bool = False
+        self, hyp: _Hypothesis, f: int, stage: list[_Hypothesis], rows: Sequence[torch.Tensor], limited: bool = False,
+        caps: dict[int, int] | None = None,
     ) -> StreamAnswer:
         k = hyp.distance.step_of(f)
         # the window's hierarchy: the short windows where the speed changes at the frame its last step shows
@@ -306,14 +321,19 @@ class StreamingSpeedSearch:
             n = frames.size
             if n < self.sizes[0]:
                 return NO_ANSWER
-        cap = self._common_scales(stage, int(frames[-1]))
+        last = int(frames[-1])
+        cap = caps.get(last) if caps is not None else None
+        if cap is None:
+            cap = self._common_scales(stage, last)
+            if caps is not None:
+                caps[last] = cap
         dev = rows[0].device
         slots = torch.as_tensor(frames % self.history, dtype=torch.long, device=dev)
         scales = []
-        for s, r in zip(self.sizes, rows):
+        for s, r, r64 in zip(self.sizes, rows, self._rows64):
             if s > n:
                 continue
-            sums = None if trimmed else self._window_sums(hyp, s, k, r, f)
+            sums = None if trimmed else self._window_sums(hyp, s, k, r64, f)
             scales.append(ScaleDistances(s, r, slots) if sums is None else ScaleWindowSums(s, sums, n, r.dtype))
         result = self.verifier(scales, hierarchy_sizes=self.sizes, last_window_only=True, scale_frames=False,
                                max_scales=torch.full((n,), cap, dtype=torch.long, device=dev),
@@ -335,7 +355,7 @@ class StreamingSpeedSearch:
         None where the rows needed are no longer held (the caller sums the window's rows).
 
         Args:
-            rows: (M, >= H, R) the scale's distance rows, frame g at row g % H. f: this frame.
+            rows: (M, H, R) float64 the scale's distance rows, frame g at row g % H. f: this frame.
         """
         hist = self.history
         state = hyp.sums.get(size)
@@ -350,11 +370,11 @@ class StreamingSpeedSearch:
                 total = state[1]
                 for j in range(state[0] + 1, k + 1):
                     i = j - lo  # position of step j in shown
-                    new, old = rows[:, slot[i]].double(), rows[:, slot[i - size]].double()  # [M, R]
+                    new, old = rows[:, slot[i]], rows[:, slot[i - size]]  # [M, R]
                     nxt = torch.empty_like(total)
                     torch.add(total[:, :-1], new[:, size:], out=nxt[:, 1:])
                     nxt[:, 1:] -= old[:, : total.shape[1] - 1]
-                    nxt[:, 0] = rows[:, slot[i - size + 1 : i + 1], cols].double().sum(1)  # [M, S] -> [M]
+                    nxt[:, 0] = rows[:, slot[i - size + 1 : i + 1], cols].sum(1)  # [M, S] -> [M]
                     total = nxt
                 hyp.sums[size] = (k, total)
                 return total
@@ -362,7 +382,7 @@ class StreamingSpeedSearch:
         if f - int(shown[0]) >= hist:
             return None
         slot = torch.as_tensor(shown % hist, dtype=torch.long, device=rows.device)
-        total = diagonal_sums(rows[:, slot].double())
+        total = diagonal_sums(rows[:, slot])
         hyp.sums[size] = (k, total)
         return total
 

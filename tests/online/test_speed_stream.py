@@ -152,7 +152,7 @@ def test_running_window_sums_equal_the_windows_summed_anew(speed):
         k = hyp.distance.step_of(f)
         if k < size - 1 or f in range(50, 60):  # frames 50..59: not verified (left behind)
             continue
-        got = stream._window_sums(hyp, size, k, rows, f)
+        got = stream._window_sums(hyp, size, k, rows.double(), f)  # the float64 rows it keeps
         shown = hyp.distance.shown(k - size + 1, k)
         if f - int(shown[0]) >= hist:
             assert got is None
@@ -164,4 +164,4 @@ def test_running_window_sums_equal_the_windows_summed_anew(speed):
     old = _Hypothesis(PseudoDistance(), lambda f: 1.0)
     for f in range(hist + size):
         old.distance.append(float(f))
-    assert stream._window_sums(old, size, size - 1, rows, hist + size) is None  # its rows are gone
+    assert stream._window_sums(old, size, size - 1, rows.double(), hist + size) is None  # its rows are gone
