@@ -134,6 +134,34 @@ class CombinationRule:
         count.scatter_add_(1, hi.t(), -opened.t())
         return count.cumsum(1, dtype=torch.int32)[:, :n_starts] > 0
 
+    def candidate_minima(self, fine_cost: torch.Tensor, hyp: torch.Tensor, sizes: Sequence[int]) -> Costs:
+        """The lowest fine cost within each coarse scale's candidate range, and its start.
+
+        As ``torch.where(candidate_ranges(...), fine_cost, inf).min(dim=2)``, reading only the
+        starts of each range (a few dozen) rather than masking all P_1 of them.
+
+        Args:
+            fine_cost: (k, P_1) the fine scale's costs. hyp, sizes: as :meth:`candidate_ranges`.
+
+        Returns:
+            start: (C' - 1, k) long the first start reaching the minimum (0 where the range
+            holds no finite cost). cost: (C' - 1, k) that minimum (+inf: none).
+        """
+        m, s1 = self.fine_margin, sizes[0]
+        n_starts = fine_cost.shape[1]
+        widths = [s - s1 + 2 * m + 1 for s in sizes[1:]]  # starts in each scale's range
+        offset = torch.arange(max(widths), device=hyp.device)  # [L]
+        lo = hyp[1:] - m  # [C, k]
+        at = lo[..., None] + offset  # [C, k, L] the starts of each range
+        inside = (at >= 0) & (at < n_starts) & (offset < torch.tensor(widths, device=hyp.device)[:, None, None])
+        k = hyp.shape[1]
+        index = at.clamp(0, n_starts - 1).transpose(0, 1).reshape(k, -1)  # [k, C L]
+        costs = fine_cost.gather(1, index).reshape(k, len(widths), -1).transpose(0, 1)  # [C, k, L]
+        costs = torch.where(inside, costs, torch.full_like(costs, float("inf")))
+        cand_cost, j = costs.min(dim=2)  # the first position on ties: the lowest start
+        cand_start = torch.where(torch.isfinite(cand_cost), lo + j, torch.zeros_like(j))
+        return cand_start, cand_cost
+
     def __repr__(self) -> str:
         return f"{type(self).__name__}(fine_margin={self.fine_margin})"
 
@@ -151,10 +179,7 @@ class PaperRule(CombinationRule):
         super().__init__(fine_margin=fine_margin)
 
     def verify(self, chunk: WindowChunk, hierarchy: HierarchyPolicy) -> Costs:
-        fine_cost = chunk.rows[0]
-        in_range = self.candidate_ranges(fine_cost.shape[1], chunk.hyp, chunk.sizes)
-        masked = torch.where(in_range, fine_cost[None], torch.full_like(fine_cost[None], float("inf")))
-        cand_cost, cand_start = masked.min(dim=2)  # [C, k]
+        cand_start, cand_cost = self.candidate_minima(chunk.rows[0], chunk.hyp, chunk.sizes)  # [C, k]
         best_c = cand_cost.argmin(dim=0)  # lowest fine cost; ties -> finer coarse scale
         return (
             cand_start.gather(0, best_c[None]).squeeze(0),

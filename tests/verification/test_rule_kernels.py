@@ -46,3 +46,23 @@ def test_fused_scores_equal_a_loop_over_starts(anchor):
             want[w, p] = total
     assert torch.isinf(want).any() and torch.isfinite(want).any()  # both cases are exercised
     assert torch.equal(got, want)  # the same float32 operations in the same order
+
+
+@pytest.mark.parametrize("rule", [PaperRule(), PaperRule(fine_margin=5)])
+def test_candidate_minima_equal_the_masked_minimum(rule):
+    """The paper's candidate minima read off each range's starts equal the minimum of the fine
+    costs masked to the range (the same start on ties, 0 where the range has no finite cost)."""
+    g = torch.Generator().manual_seed(11 + rule.fine_margin)
+    for trial in range(300):
+        n_starts = int(torch.randint(1, 70, (1,), generator=g))
+        sizes = sorted(torch.randint(1, 30, (int(torch.randint(2, 6, (1,), generator=g)),), generator=g).tolist())
+        k = int(torch.randint(1, 9, (1,), generator=g))
+        hyp = torch.randint(-40, n_starts + 40, (len(sizes), k), generator=g)
+        fine = torch.randint(0, 6, (k, n_starts), generator=g).float()  # small integers: many ties
+        if trial % 3 == 0:
+            fine[torch.rand(k, n_starts, generator=g) < 0.3] = math.inf
+        masked = torch.where(rule.candidate_ranges(n_starts, hyp, sizes), fine[None], math.inf)
+        want_cost, want_start = masked.min(dim=2)
+        start, cost = rule.candidate_minima(fine, hyp, sizes)
+        assert torch.equal(cost, want_cost)
+        assert torch.equal(start, want_start)
