@@ -507,11 +507,12 @@ class SequenceMatcher(nn.Module):
         buf, work = ws.get(scale.n_heads, n, width, acc, scale.device)
         u = buf[:, :, :n_r]  # [M, n, R], row stride = width
         w = work[:, :, :n_r]
-        if not isinstance(scale, ScaleDistances):
+        given = isinstance(scale, ScaleDistances)
+        if not given:
             u[:, :have] = self.frame_distances(scale, scale.query[:, w0 : w0 + have], ref_aug)
         u[:, have:] = 0
         for h in range(scale.n_heads):  # one head's rows at a time stay in the cache
-            if isinstance(scale, ScaleDistances):
+            if given:
                 scale.copy_rows(w0, w0 + have, u[h : h + 1, :have], head=h)
             sums = window_sums_(u[h : h + 1], w[h : h + 1], size, n_out)
             if normalise:

@@ -294,9 +294,11 @@ class StreamingSpeedSearch:
         return min(sum(1 for s in self.sizes if h.distance.step_of(frame) - (s - 1) >= 0) for h in hyps)
 
     def _verify(
-        self, hyp: _Hypothesis, f: int, stage: list[_Hypothesis], rows: Sequence[torch.Tensor], limited: bool = False,
-        caps: dict[int, int] | None = None,
+        self, hyp: _Hypothesis, f: int, stage: list[_Hypothesis], rows: Sequence[torch.Tensor], limited: bool,
+        caps: dict[int, int],
     ) -> StreamAnswer:
+        """Verify the window of ``hyp`` ending at frame f's last step (``caps``: the stage's common
+        scales per last frame shown, filled as they are needed)."""
         k = hyp.distance.step_of(f)
         # the window's hierarchy: the short windows where the speed changes at the frame its last step shows
         limit = len(self.sizes)
@@ -322,11 +324,9 @@ class StreamingSpeedSearch:
             if n < self.sizes[0]:
                 return NO_ANSWER
         last = int(frames[-1])
-        cap = caps.get(last) if caps is not None else None
-        if cap is None:
-            cap = self._common_scales(stage, last)
-            if caps is not None:
-                caps[last] = cap
+        if last not in caps:
+            caps[last] = self._common_scales(stage, last)
+        cap = caps[last]
         dev = rows[0].device
         slots = torch.as_tensor(frames % self.history, dtype=torch.long, device=dev)
         scales = []
@@ -343,7 +343,6 @@ class StreamingSpeedSearch:
                   else StreamAnswer(-1, cost, math.nan, None))
         hyp.cached[limit] = (k, answer)
         return StreamAnswer(index, cost, hyp.speed_at(f) if index >= 0 else math.nan, answer.verified)
-
 
     def _window_sums(self, hyp: _Hypothesis, size: int, k: int, rows: torch.Tensor, f: int) -> torch.Tensor | None:
         """(M, P) float64 sums of the window of ``size`` steps ending at step k of ``hyp``.

@@ -379,8 +379,10 @@ def fused_scores(rows: list[torch.Tensor], alpha: Sequence[int], weights: Sequen
         p_hi = max(p_lo, min(n_p1, row.shape[1] - shift))
         if p_hi > p_lo:
             total[:, p_lo:p_hi] += row[:, p_lo + shift : p_hi + shift] * wt
-        total[:, :p_lo] += wt * math.inf
-        total[:, p_hi:] += wt * math.inf
+        if p_lo > 0:
+            total[:, :p_lo] += wt * math.inf
+        if p_hi < n_p1:
+            total[:, p_hi:] += wt * math.inf
     return total
 
 
